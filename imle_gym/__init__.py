@@ -1,0 +1,44 @@
+"""imle_gym: Gymnasium environments, scripted experts and HDF5 demos for imitation learning.
+
+Importing the package registers every environment under the ``imle/`` namespace::
+
+    import gymnasium as gym
+    import imle_gym  # noqa: F401
+    env = gym.make("imle/PushT-v0", obs_type="pixels", render_mode="rgb_array")
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+__version__ = "0.1.0"
+
+#: Every environment of the pack: id -> (entry point, max_episode_steps, extra to install).
+ENVS: dict[str, tuple[str, int, str]] = {
+    "imle/PushT-v0": ("imle_gym.envs.pusht:PushTEnv", 300, "pusht"),
+}
+
+
+def _register_all() -> None:
+    for env_id, (entry_point, max_steps, _extra) in ENVS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
+
+
+def make(env_id: str, **kwargs) -> gym.Env:
+    """``gym.make`` with an error that lists this pack's envs and names the missing extra."""
+    if env_id not in gym.registry:
+        known = ", ".join(sorted(ENVS))
+        raise gym.error.UnregisteredEnv(
+            f"unknown env id {env_id!r}; imle_gym provides: {known}"
+        )
+    try:
+        return gym.make(env_id, **kwargs)
+    except ImportError as err:
+        extra = ENVS.get(env_id, ("", 0, "all"))[2]
+        raise ImportError(
+            f"{env_id} needs extra packages: pip install 'imle-policy[{extra}]' ({err})"
+        ) from err
+
+
+_register_all()

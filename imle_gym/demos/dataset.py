@@ -1,0 +1,189 @@
+"""A loaded demo file: episodes plus the env they came from, with subsets and splits."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from imle_gym.demos import store
+from imle_gym.demos.episode import Episode
+
+_RENDER_CACHE: dict[tuple, list[np.ndarray]] = {}
+
+
+class DemoDataset(Sequence):
+    """Episodes of one demo file, in demo-number order.
+
+    Files from any source load (a user's own robot data included): the env named in
+    ``env_meta`` is only needed by :meth:`make_env` and :meth:`render_obs`.
+    """
+
+    def __init__(
+        self,
+        episodes: list[Episode],
+        env_meta: dict[str, Any] | None = None,
+        masks: dict[str, list[str]] | None = None,
+        path: Path | None = None,
+    ) -> None:
+        if not episodes:
+            raise ValueError("a DemoDataset needs at least one episode")
+        self.episodes = list(episodes)
+        self.env_meta = env_meta or {"env_name": None, "type": None, "env_kwargs": {}}
+        self.masks = masks or {}
+        self.path = path
+
+    # -- sequence protocol -------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return self._replace(self.episodes[index])
+        return self.episodes[index]
+
+    def __repr__(self) -> str:
+        return (f"DemoDataset({len(self)} episodes, {self.num_steps} steps, "
+                f"env={self.env_id!r}, obs_keys={self.obs_keys})")
+
+    def _replace(self, episodes: list[Episode]) -> DemoDataset:
+        return DemoDataset(episodes, self.env_meta, self.masks, self.path)
+
+    # -- properties --------------------------------------------------------------------
+    @property
+    def env_id(self) -> str | None:
+        return self.env_meta.get("env_name")
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        return dict(self.env_meta.get("env_kwargs") or {})
+
+    @property
+    def obs_keys(self) -> list[str]:
+        return sorted(self.episodes[0].obs)
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.episodes[0].actions.shape[1])
+
+    @property
+    def num_steps(self) -> int:
+        return sum(len(e) for e in self.episodes)
+
+    @property
+    def success_rate(self) -> float | None:
+        flags = [e.success for e in self.episodes]
+        return None if any(f is None for f in flags) else float(np.mean(flags))
+
+    # -- selections --------------------------------------------------------------------
+    def subset(self, n_episodes: int, seed: int = 0) -> DemoDataset:
+        """``n_episodes`` episodes drawn without replacement, the same for the same seed."""
+        if not 1 <= n_episodes <= len(self):
+            raise ValueError(f"subset size must be in 1..{len(self)}, got {n_episodes}")
+        picked = np.random.default_rng(seed).choice(len(self), n_episodes, replace=False)
+        return self._replace([self.episodes[i] for i in sorted(picked)])
+
+    def split(self, valid_fraction: float = 0.1, seed: int = 0) -> tuple[DemoDataset, DemoDataset | None]:
+        """(train, valid): the file's ``train``/``valid`` masks if it has both, else random.
+
+        With a single episode, or ``valid_fraction=0``, valid is None.
+        """
+        names = {e.name for e in self.episodes}
+        if "train" in self.masks and "valid" in self.masks:
+            train = [e for e in self.episodes if e.name in set(self.masks["train"])]
+            valid = [e for e in self.episodes if e.name in set(self.masks["valid"])]
+            if train and names <= set(self.masks["train"]) | set(self.masks["valid"]):
+                return self._replace(train), (self._replace(valid) if valid else None)
+        valid_idx = set(random_valid_indices(len(self), valid_fraction, seed))
+        if not valid_idx:
+            return self, None
+        train = [e for i, e in enumerate(self.episodes) if i not in valid_idx]
+        valid = [e for i, e in enumerate(self.episodes) if i in valid_idx]
+        return self._replace(train), self._replace(valid)
+
+    # -- the env behind the data -------------------------------------------------------
+    def make_env(self, **overrides):
+        """Rebuild the env that recorded this file (``env_args``), with keyword overrides."""
+        if not self.env_id:
+            raise ValueError("this demo file names no env in data.attrs['env_args']")
+        import imle_gym
+
+        return imle_gym.make(self.env_id, **{**self.env_kwargs, **overrides})
+
+    def render_obs(self, obs_type: str = "pixels") -> DemoDataset:
+        """A copy whose episodes also hold observations of ``obs_type``, re-rendered from
+        ``states`` by the recording env. Results are cached per file and obs type."""
+        if any(e.states is None for e in self.episodes):
+            raise ValueError("re-rendering needs 'states' in every demo; this file has none")
+        env = self.make_env(obs_type=obs_type)
+        try:
+            episodes = []
+            for ep in self.episodes:
+                key = (str(self.path), _mtime(self.path), ep.name, obs_type)
+                if key not in _RENDER_CACHE:
+                    _RENDER_CACHE[key] = _render_episode(env, ep)
+                rendered = _RENDER_CACHE[key]
+                obs = dict(ep.obs)
+                if isinstance(rendered, dict):
+                    obs.update(rendered)
+                else:
+                    obs[obs_type] = rendered
+                episodes.append(Episode(ep.actions, obs, ep.rewards, ep.dones, ep.states,
+                                        ep.attrs, ep.name))
+        finally:
+            env.close()
+        return self._replace(episodes)
+
+    def summary(self) -> dict[str, Any]:
+        """What ``imle info`` prints: sizes, keys and shapes, success, env."""
+        ep = self.episodes[0]
+        lengths = [len(e) for e in self.episodes]
+        return {
+            "path": str(self.path) if self.path else None,
+            "env": self.env_id,
+            "env_kwargs": self.env_kwargs,
+            "episodes": len(self),
+            "steps": self.num_steps,
+            "episode_length": {"min": min(lengths), "median": float(np.median(lengths)),
+                               "max": max(lengths)},
+            "actions": list(ep.actions.shape[1:]),
+            "obs": {k: [str(v.dtype), *v.shape[1:]] for k, v in sorted(ep.obs.items())},
+            "states": None if ep.states is None else list(ep.states.shape[1:]),
+            "success_rate": self.success_rate,
+            "masks": {k: len(v) for k, v in self.masks.items()},
+        }
+
+
+def random_valid_indices(n: int, valid_fraction: float, seed: int = 0) -> list[int]:
+    """Indices of the validation episodes of a random split (none for a single episode)."""
+    n_valid = int(round(valid_fraction * n)) if n >= 2 else 0
+    return sorted(np.random.default_rng(seed).permutation(n)[:n_valid].tolist())
+
+
+def _mtime(path: Path | None) -> float | None:
+    return os.path.getmtime(path) if path is not None and Path(path).exists() else None
+
+
+def _render_episode(env, episode: Episode):
+    frames = []
+    for row in episode.states:
+        obs, _ = env.reset(options={"reset_to_state": row})
+        frames.append(obs)
+    if isinstance(frames[0], dict):
+        return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+    return np.stack(frames)
+
+
+def load(path: str | os.PathLike, filter_key: str | None = None,
+         obs_keys: Sequence[str] | None = None) -> DemoDataset:
+    """Load a demo file in robomimic's layout (ours or robomimic's own).
+
+    :param filter_key: keep only the demos listed in ``mask/<filter_key>``.
+    :param obs_keys: observation keys to read (default all); asking for a key the file
+        lacks is a ``KeyError`` that lists the keys it has.
+    """
+    episodes, env_meta, masks = store.read(path, filter_key, obs_keys)
+    return DemoDataset(episodes, env_meta, masks, Path(path))

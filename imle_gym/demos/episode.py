@@ -1,0 +1,57 @@
+"""One demonstration episode, as held in memory."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class Episode:
+    """A recorded episode: per-step arrays of equal length ``N`` and free-form attributes.
+
+    ``obs`` maps an observation key (``"state"``, ``"pixels"``, ``"agent_pos"``, or
+    robomimic's ``"robot0_eef_pos"`` ...) to an array ``(N, ...)``; ``obs[k][t]`` is what
+    the policy saw when it chose ``actions[t]``. ``states[t]`` is the simulator state at
+    that moment (what ``reset(options={"reset_to_state": ...})`` accepts).
+    """
+
+    actions: np.ndarray
+    obs: dict[str, np.ndarray]
+    rewards: np.ndarray | None = None
+    dones: np.ndarray | None = None
+    states: np.ndarray | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)
+    name: str = ""
+
+    def __len__(self) -> int:
+        return int(len(self.actions))
+
+    @property
+    def success(self) -> bool | None:
+        """Whether the episode reached the task's success, where it was recorded."""
+        if "success" in self.attrs:
+            return bool(self.attrs["success"])
+        if self.dones is not None and len(self.dones):
+            return bool(self.dones[-1])
+        return None
+
+    def check(self, where: str = "episode") -> None:
+        """Raise ``ValueError`` naming the first inconsistency (lengths, NaN, shapes)."""
+        n = len(self)
+        if self.actions.ndim != 2:
+            raise ValueError(f"{where}: actions must be (N, action_dim), got {self.actions.shape}")
+        arrays = {"rewards": self.rewards, "dones": self.dones, "states": self.states}
+        arrays.update({f"obs/{k}": v for k, v in self.obs.items()})
+        for key, arr in arrays.items():
+            if arr is not None and len(arr) != n:
+                raise ValueError(f"{where}: {key} has {len(arr)} steps but actions has {n}")
+        arrays["actions"] = self.actions
+        for key, arr in arrays.items():
+            if arr is not None and np.issubdtype(arr.dtype, np.floating):
+                bad = ~np.isfinite(arr)
+                if bad.any():
+                    step = int(np.argwhere(bad)[0][0])
+                    raise ValueError(f"{where}: {key} holds NaN or inf (first at step {step})")

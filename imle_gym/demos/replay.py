@@ -1,0 +1,43 @@
+"""Replay a recorded demo in its env and measure how faithfully it reproduces."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from imle_gym.demos.dataset import DemoDataset
+
+
+@dataclass
+class ReplayReport:
+    demo: str
+    steps: int
+    max_state_error: float  # largest |replayed - recorded| over state entries and steps
+    recorded_success: bool | None
+    replayed_success: bool
+    frames: list[np.ndarray]
+
+
+def replay(demos: DemoDataset, index: int = 0, render: bool = False) -> ReplayReport:
+    """Restore the demo's first state, play its actions, and compare states step by step."""
+    episode = demos[index]
+    if episode.states is None:
+        raise ValueError(f"{episode.name} has no 'states', so it cannot be replayed exactly")
+    env = demos.make_env(render_mode="rgb_array" if render else None)
+    try:
+        env.reset(options={"reset_to_state": episode.states[0]})
+        frames = [env.render()] if render else []
+        errors, success = [], False
+        for t, action in enumerate(episode.actions):
+            errors.append(np.abs(env.unwrapped.get_state() - episode.states[t]).max())
+            _, _, terminated, _, info = env.step(action)
+            success = success or bool(info.get("is_success", False))
+            if render:
+                frames.append(env.render())
+            if terminated:
+                break
+    finally:
+        env.close()
+    return ReplayReport(episode.name, len(errors), float(max(errors)), episode.success,
+                        success, frames)

@@ -1,0 +1,94 @@
+"""Run a scripted expert in its env and record episodes, in parallel over processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Iterator
+from itertools import count
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+import imle_gym
+from imle_gym.demos.episode import Episode
+from imle_gym.experts import make_expert
+
+
+def obs_to_dict(obs, obs_type: str) -> dict[str, np.ndarray]:
+    """Box observations go under their obs type's name, Dict observations per key."""
+    return dict(obs) if isinstance(obs, dict) else {obs_type: obs}
+
+
+def run_episode(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None) -> Episode:
+    """One expert episode from ``reset(seed=seed)``, with obs, actions, rewards and states."""
+    env_kwargs = dict(env_kwargs or {})
+    obs_type = env_kwargs.get("obs_type", "state")
+    env = imle_gym.make(env_id, **env_kwargs)
+    expert = make_expert(env_id)
+    obs, info = env.reset(seed=seed)
+    expert.reset(seed=seed)
+    steps: list[tuple] = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        state = env.unwrapped.get_state()
+        action = np.asarray(expert.act(state), dtype=np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        steps.append((obs_to_dict(obs, obs_type), action, reward, terminated, state))
+        obs = next_obs
+    env.close()
+    keys = steps[0][0].keys()
+    return Episode(
+        actions=np.stack([s[1] for s in steps]),
+        obs={k: np.stack([s[0][k] for s in steps]) for k in keys},
+        rewards=np.array([s[2] for s in steps], dtype=np.float32),
+        dones=np.array([s[3] for s in steps], dtype=np.uint8),
+        states=np.stack([s[4] for s in steps]),
+        attrs={"seed": int(seed), "expert": type(expert).__name__,
+               "strategy": expert.strategy, "success": bool(info.get("is_success", False)),
+               "max_reward": float(max(s[2] for s in steps))},
+    )
+
+
+def _job(args) -> Episode:
+    return run_episode(*args)
+
+
+def collect(
+    env_id: str,
+    n_episodes: int,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    only_success: bool = True,
+    workers: int | None = None,
+    progress_bar: bool = True,
+) -> Iterator[Episode]:
+    """Yield ``n_episodes`` expert episodes from seeds ``seed, seed+1, ...`` in seed order.
+
+    With ``only_success`` a failed episode is skipped and the next seed is tried (its
+    seed stays in the file, so the data set says which starts it covers).
+    """
+    workers = workers or min(mp.cpu_count(), 8)
+    seeds = ((env_id, s, env_kwargs) for s in count(seed))
+    bar = tqdm(total=n_episodes, desc=f"collect {env_id}", unit="ep", disable=not progress_bar)
+    kept = tried = 0
+    ctx = mp.get_context("spawn")
+    pool = ctx.Pool(workers) if workers > 1 else None
+    try:
+        results = pool.imap(_job, seeds) if pool else map(_job, seeds)
+        for episode in results:
+            tried += 1
+            if only_success and not episode.success:
+                bar.set_postfix(failed=tried - kept)
+                if tried > 10 * n_episodes + 10:
+                    raise RuntimeError(f"the expert failed {tried - kept} of {tried} episodes")
+                continue
+            kept += 1
+            bar.update(1)
+            yield episode
+            if kept >= n_episodes:
+                break
+    finally:
+        bar.close()
+        if pool:
+            pool.terminate()
