@@ -80,9 +80,127 @@ def cmd_replay(args: argparse.Namespace) -> None:
         print(f"video: {args.video}")
 
 
+def cmd_demo(args: argparse.Namespace) -> None:
+    from imle_agents.report import main_job
+
+    main_job(args.out, args.demos, minutes=args.minutes, episodes=args.episodes, seed=args.seed)
+
+
+def _agent_class(name: str):
+    from imle_agents import AGENTS
+
+    if name not in AGENTS:
+        raise SystemExit(f"unknown agent {name!r}; choose one of {sorted(AGENTS)}")
+    return AGENTS[name]
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    import imle_gym
+    from imle_agents.report import CPU_PRESET, plot_training
+    from imle_gym import demos as demo_store
+
+    cls = _agent_class(args.agent)
+    ds = demo_store.load(args.demos)
+    env_id = args.env or ds.env_id
+    if env_id is None:
+        raise SystemExit("the demo file names no env: pass --env")
+    out = Path(args.out)
+    checkpoint = out / "agent.zip"
+    if checkpoint.exists() and not args.overwrite and not args.resume:
+        raise SystemExit(f"{checkpoint} exists; pass --overwrite, or --resume to continue it")
+    if args.resume:
+        agent = cls.load(args.resume)
+    else:
+        config = {**(CPU_PRESET if args.preset == "cpu" else {}), **_parse_kwargs(args.config)}
+        env = imle_gym.make(env_id, **ds.env_kwargs)
+        policy = args.policy or _default_policy(env.observation_space)
+        agent = cls(policy, env, seed=args.seed, verbose=args.verbose, **config)
+    agent.learn(ds, n_steps=args.steps, n_epochs=args.epochs, max_minutes=args.minutes,
+                progress_bar=True, log_interval=args.log_interval)
+    out.mkdir(parents=True, exist_ok=True)
+    agent.save(checkpoint)
+    (out / "train_log.json").write_text(json.dumps(agent.logs, indent=2))
+    plot_training(out / "training_curve.png", agent.logs)
+    print(f"{agent.num_steps} steps; checkpoint {checkpoint}")
+
+
+def _default_policy(space) -> str:
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Dict):
+        return "MultiInputPolicy"
+    return "CnnPolicy" if len(space.shape) == 3 else "MlpPolicy"
+
+
+def cmd_eval(args: argparse.Namespace) -> None:
+    from imle_agents.common.checkpoint import load_checkpoint
+    from imle_agents.evaluation import evaluate
+    from imle_agents.report import print_table, write_video
+
+    meta, _, _ = load_checkpoint(args.checkpoint)
+    cls = {c.__name__: c for c in _all_agents()}.get(meta.get("agent_class"))
+    if cls is None:
+        raise SystemExit(f"{args.checkpoint} holds an unknown agent {meta.get('agent_class')!r}")
+    overrides = {} if args.consistency is None else {"consistency": args.consistency == "on"}
+    agent = cls.load(args.checkpoint, **overrides)
+    result = evaluate(agent, args.env, args.episodes, seed=args.seed, n_envs=args.n_envs,
+                      record_episodes=4 if args.video else 0)
+    print_table({Path(args.checkpoint).name: result})
+    if args.video:
+        write_video(Path(args.video), result.frames)
+        print(f"video: {args.video}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result.as_dict(), indent=2))
+
+
+def _all_agents():
+    from imle_agents import AGENTS
+
+    return AGENTS.values()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imle", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="the main job: train IMLE on Push-T demos, evaluate, report")
+    p.add_argument("--out", default="results/demo", help="report folder")
+    p.add_argument("--demos", default=str(DEFAULT_DEMOS),
+                   help="demo file (default: the shipped Push-T expert demos)")
+    p.add_argument("--minutes", type=float, default=10.0, help="training wall-clock budget")
+    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("train", help="train an agent on a demo file")
+    p.add_argument("--env", default=None, help="env id (default: the one the demos name)")
+    p.add_argument("--demos", required=True)
+    p.add_argument("--agent", default="imle")
+    p.add_argument("--policy", default=None, help="MlpPolicy | CnnPolicy | MultiInputPolicy")
+    p.add_argument("--steps", type=int, default=None, help="gradient steps")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+    p.add_argument("--preset", choices=["cpu", "paper"], default="cpu",
+                   help="cpu: small UNet (64/128/256); paper: 256/512/1024")
+    p.add_argument("--config", action="append", help="agent config key=value")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="folder for agent.zip and logs")
+    p.add_argument("--resume", default=None, help="checkpoint to continue training")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--log-interval", type=int, default=100)
+    p.add_argument("--verbose", type=int, default=0)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a checkpoint on seeded episodes")
+    p.add_argument("checkpoint")
+    p.add_argument("--env", default=None, help="env id (default: the training env)")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=100000, help="first test seed")
+    p.add_argument("--n-envs", type=int, default=10)
+    p.add_argument("--consistency", choices=["on", "off"], default=None)
+    p.add_argument("--video", default=None, help="mp4 of the first four episodes")
+    p.add_argument("--json", default=None, help="write the result as JSON here")
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("collect", help="record scripted-expert demos into an HDF5 file")
     p.add_argument("--env", default="imle/PushT-v0")

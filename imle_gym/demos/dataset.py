@@ -86,7 +86,8 @@ class DemoDataset(Sequence):
         picked = np.random.default_rng(seed).choice(len(self), n_episodes, replace=False)
         return self._replace([self.episodes[i] for i in sorted(picked)])
 
-    def split(self, valid_fraction: float = 0.1, seed: int = 0) -> tuple[DemoDataset, DemoDataset | None]:
+    def split(self, valid_fraction: float = 0.1,
+              seed: int = 0) -> tuple[DemoDataset, DemoDataset | None]:
         """(train, valid): the file's ``train``/``valid`` masks if it has both, else random.
 
         With a single episode, or ``valid_fraction=0``, valid is None.

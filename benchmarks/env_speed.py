@@ -1,0 +1,74 @@
+"""Env steps per second of imle/PushT-v0 against gym-pusht, measured in one run.
+
+    python benchmarks/env_speed.py [--gym-pusht PATH] [--steps 3000] [--repeats 5]
+
+gym-pusht 0.1.8 needs pymunk < 7, which cannot sit beside ours: install it into a folder
+of its own (``pip install --target PATH --no-deps gym-pusht==0.1.8 'pymunk>=6,<7'``) and
+pass that folder; it is then timed in a subprocess with that folder first on its path.
+Random actions, one core, resets on episode end; the median over repeats is quoted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from common import machine, markdown_table, run_python, write_results
+
+TIMER = """
+import json, time, numpy as np, gymnasium as gym
+{imports}
+env = gym.make({env_id!r}, obs_type={obs_type!r})
+env.reset(seed=0)
+rng = np.random.default_rng(0)
+actions = rng.uniform(0, 512, ({steps}, 2)).astype(np.float32)
+rates = []
+for _ in range({repeats}):
+    start = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+    rates.append({steps} / (time.perf_counter() - start))
+print(json.dumps(rates))
+"""
+
+
+def measure(env_id: str, imports: str, obs_type: str, steps: int, repeats: int,
+            path: str | None = None) -> float:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "SDL_VIDEODRIVER": "dummy",
+           "SDL_AUDIODRIVER": "dummy"}
+    if path:
+        env["PYTHONPATH"] = path
+    code = TIMER.format(imports=imports, env_id=env_id, obs_type=obs_type, steps=steps,
+                        repeats=repeats)
+    rates = json.loads(run_python(code, env).strip().splitlines()[-1])
+    return sorted(rates)[len(rates) // 2]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gym-pusht", default=None, help="folder gym-pusht is installed in")
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--out", default="results/bench")
+    args = parser.parse_args()
+    rows, data = [], {"machine": machine(), "steps": args.steps, "repeats": args.repeats}
+    for obs_type in ("state", "pixels"):
+        ours = measure("imle/PushT-v0", "import imle_gym", obs_type, args.steps, args.repeats)
+        theirs = None
+        if args.gym_pusht:
+            theirs = measure("gym_pusht/PushT-v0", "import gym_pusht", obs_type, args.steps,
+                             args.repeats, args.gym_pusht)
+        data[obs_type] = {"imle/PushT-v0": ours, "gym_pusht/PushT-v0": theirs}
+        rows.append([obs_type, f"{ours:,.0f}", "-" if theirs is None else f"{theirs:,.0f}",
+                     "-" if theirs is None else f"{ours / theirs:.2f}x"])
+    table = markdown_table(["obs_type", "imle/PushT-v0 steps/s", "gym-pusht 0.1.8 steps/s",
+                            "ratio"], rows)
+    write_results(Path(args.out), "env_speed", table, data)
+
+
+if __name__ == "__main__":
+    main()

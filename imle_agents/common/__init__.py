@@ -1,0 +1,1 @@
+"""Machinery shared by every agent: base class, config, normaliser, EMA, checkpoints."""

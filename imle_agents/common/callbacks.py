@@ -1,0 +1,130 @@
+"""Training callbacks in Stable-Baselines3's spirit: ``on_step`` returning False stops."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+
+class BaseCallback:
+    """Override what you need; ``self.agent`` and ``self.num_steps`` are set for you."""
+
+    def __init__(self) -> None:
+        self.agent = None
+        self.num_steps = 0
+        self.locals: dict[str, Any] = {}
+
+    def init_callback(self, agent) -> None:
+        self.agent = agent
+
+    def on_training_start(self, locals_: dict[str, Any]) -> None:
+        self.locals = locals_
+        self._on_training_start()
+
+    def on_step(self) -> bool:
+        self.num_steps = self.agent.num_steps
+        return self._on_step() is not False
+
+    def on_training_end(self) -> None:
+        self._on_training_end()
+
+    def _on_training_start(self) -> None:
+        pass
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        pass
+
+
+class CallbackList(BaseCallback):
+    def __init__(self, callbacks: list[BaseCallback]) -> None:
+        super().__init__()
+        self.callbacks = callbacks
+
+    def init_callback(self, agent) -> None:
+        super().init_callback(agent)
+        for cb in self.callbacks:
+            cb.init_callback(agent)
+
+    def on_training_start(self, locals_):
+        for cb in self.callbacks:
+            cb.on_training_start(locals_)
+
+    def on_step(self) -> bool:
+        return all([cb.on_step() for cb in self.callbacks])
+
+    def on_training_end(self) -> None:
+        for cb in self.callbacks:
+            cb.on_training_end()
+
+
+class FunctionCallback(BaseCallback):
+    """Wraps ``fn(agent) -> bool | None``; returning False stops training."""
+
+    def __init__(self, fn: Callable[[Any], bool | None]) -> None:
+        super().__init__()
+        self.fn = fn
+
+    def _on_step(self) -> bool:
+        return self.fn(self.agent) is not False
+
+
+class TimeLimitCallback(BaseCallback):
+    """Stops training once ``minutes`` of wall clock have passed."""
+
+    def __init__(self, minutes: float) -> None:
+        super().__init__()
+        self.seconds = minutes * 60
+
+    def _on_training_start(self) -> None:
+        self.start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        return time.perf_counter() - self.start < self.seconds
+
+
+class EvalCallback(BaseCallback):
+    """Every ``eval_freq`` gradient steps, score the agent; keep and save the best."""
+
+    def __init__(self, env_id: str, eval_freq: int, n_episodes: int = 10,
+                 env_kwargs: dict | None = None, best_model_save_path: str | None = None,
+                 seed: int = 100000, verbose: int = 0) -> None:
+        super().__init__()
+        self.env_id, self.env_kwargs = env_id, env_kwargs
+        self.eval_freq, self.n_episodes, self.seed = eval_freq, n_episodes, seed
+        self.best_model_save_path = best_model_save_path
+        self.best_score = -float("inf")
+        self.history: list[tuple[int, float, float]] = []  # (step, score, success rate)
+        self.verbose = verbose
+
+    def _on_step(self) -> bool:
+        if self.eval_freq <= 0 or self.num_steps % self.eval_freq:
+            return True
+        from imle_agents.evaluation import evaluate
+
+        result = evaluate(self.agent, self.env_id, self.n_episodes, seed=self.seed,
+                          env_kwargs=self.env_kwargs, progress_bar=False)
+        self.history.append((self.num_steps, result.score, result.success_rate))
+        if self.verbose:
+            print(f"step {self.num_steps}: score {result.score:.3f} "
+                  f"success {result.success_rate:.0%}")
+        if result.score > self.best_score:
+            self.best_score = result.score
+            if self.best_model_save_path:
+                self.agent.save(Path(self.best_model_save_path))
+        return True
+
+
+def to_callback(callback) -> BaseCallback | None:
+    """None, a BaseCallback, a function, or a list of them -> one BaseCallback."""
+    if callback is None or isinstance(callback, BaseCallback):
+        return callback
+    if isinstance(callback, list | tuple):
+        return CallbackList([to_callback(c) for c in callback])
+    if callable(callback):
+        return FunctionCallback(callback)
+    raise TypeError(f"callback must be a BaseCallback, a function or a list, got {callback!r}")

@@ -1,0 +1,74 @@
+"""The checkpoint format: one zip holding config, weights, normaliser and spaces.
+
+::
+
+    meta.json             format version, agent class, library version, config, policy,
+                          spaces (imle_gym.spaces_json), obs keys, env id, step count
+    weights.safetensors   raw weights ("model.*"), EMA weights ("ema.*"), normaliser
+    optimizer.pt          optimiser and scheduler state, for resuming (torch, tensors only)
+
+Written to a temporary file and renamed into place; loading maps every tensor to the
+requested device, so a GPU checkpoint loads on a CPU.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+FORMAT_VERSION = 1
+
+
+def save_checkpoint(path: str | os.PathLike, meta: dict[str, Any],
+                    tensors: dict[str, torch.Tensor], optimizer_state: dict | None) -> Path:
+    path = Path(path)
+    if path.suffix != ".zip":
+        path = path.with_name(path.name + ".zip")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2))
+        zf.writestr("weights.safetensors", st_save(contiguous))
+        if optimizer_state is not None:
+            buffer = io.BytesIO()
+            torch.save(optimizer_state, buffer)
+            zf.writestr("optimizer.pt", buffer.getvalue())
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu"):
+    """``(meta, tensors, optimizer_state or None)``; clear errors for foreign files."""
+    path = Path(path)
+    if not path.exists() and path.with_name(path.name + ".zip").exists():
+        path = path.with_name(path.name + ".zip")
+    if not path.exists():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            if "meta.json" not in names or "weights.safetensors" not in names:
+                raise ValueError(f"{path} is a zip but not an imle-policy checkpoint "
+                                 f"(it holds {sorted(names)[:5]})")
+            meta = json.loads(zf.read("meta.json"))
+            tensors = st_load(zf.read("weights.safetensors"))
+            optimizer_state = None
+            if "optimizer.pt" in names:
+                optimizer_state = torch.load(io.BytesIO(zf.read("optimizer.pt")),
+                                             map_location=device, weights_only=True)
+    except zipfile.BadZipFile as err:
+        raise ValueError(f"{path} is not a checkpoint zip (corrupt or another format)") from err
+    version = meta.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise ValueError(f"{path} has checkpoint format {version}; this imle-policy reads up "
+                         f"to {FORMAT_VERSION}: upgrade imle-policy to load it")
+    return meta, {k: v.to(device) for k, v in tensors.items()}, optimizer_state

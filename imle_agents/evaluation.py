@@ -1,0 +1,108 @@
+"""Score an agent by rollouts over Gymnasium vector envs, as the field reports it.
+
+The task score of an episode is its maximum reward (Push-T's coverage-based reward makes
+that Diffusion Policy's metric); success is ``info["is_success"]`` at any step. Every
+episode is seeded by itself (``seed, seed+1, ...``; 50 test seeds from 100000 by
+default), so scores do not depend on the number of parallel envs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+import imle_gym
+
+
+@dataclass
+class EvalResult:
+    scores: np.ndarray  # max reward per episode
+    successes: np.ndarray  # bool per episode
+    lengths: np.ndarray  # steps per episode
+    seeds: list[int]
+    frames: list[list[np.ndarray]] = field(default_factory=list)  # per recorded episode
+
+    @property
+    def score(self) -> float:
+        return float(np.mean(self.scores))
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.successes))
+
+    def as_dict(self) -> dict:
+        return {"score": self.score, "success_rate": self.success_rate,
+                "n_episodes": len(self.scores), "first_seed": self.seeds[0],
+                "scores": self.scores.round(4).tolist(),
+                "mean_length": float(np.mean(self.lengths))}
+
+
+def evaluate(
+    agent,
+    env_id: str | None = None,
+    n_episodes: int = 50,
+    seed: int = 100000,
+    n_envs: int = 10,
+    env_kwargs: dict | None = None,
+    deterministic: bool = False,
+    record_episodes: int = 0,
+    progress_bar: bool = True,
+) -> EvalResult:
+    """Roll ``agent`` out for ``n_episodes`` seeded episodes; record the first few.
+
+    :param env_id: defaults to the env the agent was trained for.
+    :param record_episodes: how many of the first episodes to keep rendered frames of.
+    """
+    env_id = env_id or agent.env_id
+    if env_id is None:
+        raise ValueError("the agent knows no env id: pass env_id=...")
+    kwargs = dict(agent.env_kwargs if env_kwargs is None else env_kwargs)
+    if record_episodes:
+        kwargs["render_mode"] = "rgb_array"
+    n_envs = max(1, min(n_envs, n_episodes))
+    envs = gym.vector.SyncVectorEnv([lambda: imle_gym.make(env_id, **kwargs)] * n_envs)
+    max_steps = envs.envs[0].spec.max_episode_steps or 1000
+    scores, successes, lengths, frames = [], [], [], []
+    bar = tqdm(total=n_episodes, desc=f"eval {env_id}", unit="ep", disable=not progress_bar)
+    try:
+        for first in range(0, n_episodes, n_envs):
+            count = min(n_envs, n_episodes - first)
+            seeds = [seed + first + i for i in range(n_envs)]
+            obs, _ = envs.reset(seed=seeds)
+            state = None
+            best = np.zeros(n_envs)
+            success = np.zeros(n_envs, dtype=bool)
+            length = np.zeros(n_envs, dtype=int)
+            running = np.ones(n_envs, dtype=bool)
+            running[count:] = False  # spare envs of the last round are ignored
+            record = [i for i in range(count) if first + i < record_episodes]
+            clips = {i: [envs.envs[i].render()] for i in record}
+            start = np.ones(n_envs, dtype=bool)
+            for _ in range(max_steps):
+                actions, state = agent.predict(obs, state=state, episode_start=start,
+                                               deterministic=deterministic)
+                start[:] = False
+                obs, rewards, terminated, truncated, infos = envs.step(actions)
+                best = np.where(running, np.maximum(best, rewards), best)
+                if "is_success" in infos:
+                    success |= running & np.asarray(infos["is_success"], dtype=bool)
+                length += running
+                for i in record:
+                    if running[i]:
+                        clips[i].append(envs.envs[i].render())
+                running &= ~(terminated | truncated)
+                if not running.any():
+                    break
+            scores += best[:count].tolist()
+            successes += success[:count].tolist()
+            lengths += length[:count].tolist()
+            frames += [clips[i] for i in record]
+            bar.update(count)
+    finally:
+        bar.close()
+        envs.close()
+    return EvalResult(np.array(scores), np.array(successes), np.array(lengths),
+                      [seed + i for i in range(n_episodes)], frames)

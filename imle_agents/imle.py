@@ -1,0 +1,138 @@
+"""IMLE Policy: a one-step generator of action chunks trained by conditional RS-IMLE.
+
+The policy is ``chunk = G(z, features(observations))`` with ``z ~ N(0, I)`` shaped like
+the chunk. Training pulls, for every demonstrated chunk, the nearest of ``m`` generated
+candidates toward it, ignoring candidates already closer than ``epsilon`` (rejection
+sampling), so every demonstrated mode keeps a generated sample nearby and none is
+averaged away. Inference is a single forward pass (see ``shared/method.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from imle_agents.common.base import BaseAgent
+from imle_agents.common.config import AgentConfig
+from imle_agents.common.context import EnvContext
+
+Generator = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class IMLEConfig(AgentConfig):
+    """:class:`AgentConfig` plus the RS-IMLE and temporal-consistency settings."""
+
+    n_samples: int = 20  # m: candidates generated per datapoint while training
+    epsilon: float = 0.03  # candidates nearer than this (normalised L2) are rejected
+    candidate_autocast: bool = False  # generate training candidates in bfloat16 (CPU: ~1.4x)
+    consistency: bool = False  # Algorithm 2: pick the candidate that continues the plan
+    n_candidates: int = 32  # candidates per re-plan with consistency
+    reset_period: int = 10  # every this many re-plans, pick at random instead
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_samples < 1 or self.n_candidates < 1 or self.reset_period < 1:
+            raise ValueError("n_samples, n_candidates and reset_period must be at least 1")
+        if self.epsilon < 0:
+            raise ValueError(f"epsilon must be >= 0, got {self.epsilon}")
+
+
+def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
+                 n_samples: int = 20, epsilon: float = 0.03,
+                 candidate_autocast: bool = False) -> torch.Tensor | None:
+    """Conditional RS-IMLE loss (the paper's Algorithm 1), computed efficiently.
+
+    For each datapoint i: generate ``n_samples`` candidates from its own condition,
+    measure ``d_ij = ||A_i - G(z_j, o_i)||_2`` on the flattened chunks, reject
+    ``d_ij < epsilon``, and take the nearest remaining candidate. The loss is the mean of
+    those nearest distances over datapoints that have one; None when none has.
+
+    Only the selected candidate carries gradient, so candidates are generated without
+    gradient and the generator is re-run on the selected latents alone: the same loss
+    and gradient as backpropagating through all candidates (see
+    :func:`rs_imle_loss_reference`) for a fraction of the time and memory.
+    """
+    batch, m = targets.shape[0], n_samples
+    z = torch.randn((batch, m, *targets.shape[1:]), device=targets.device)
+    with torch.no_grad(), torch.autocast(targets.device.type, torch.bfloat16,
+                                         enabled=candidate_autocast):
+        candidates = generator(z.flatten(0, 1), cond.detach().repeat_interleave(m, dim=0))
+    flat = candidates.float().reshape(batch, m, -1)
+    distances = (flat - targets.reshape(batch, 1, -1)).norm(dim=-1)
+    distances = distances.masked_fill(distances < epsilon, float("inf"))
+    nearest = distances.argmin(dim=1)
+    keep = torch.isfinite(distances.min(dim=1).values)
+    if not keep.any():
+        return None
+    chosen = z[torch.arange(batch, device=z.device), nearest][keep]
+    prediction = generator(chosen, cond[keep])
+    return (prediction - targets[keep]).flatten(1).norm(dim=-1).mean()
+
+
+def rs_imle_loss_reference(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
+                           z: torch.Tensor, epsilon: float = 0.03) -> torch.Tensor | None:
+    """The authors' formulation: backpropagate through all candidates for latents ``z``
+    (B, m, T, A). Kept to test :func:`rs_imle_loss` against, and for the benchmark."""
+    batch, m = z.shape[:2]
+    candidates = generator(z.flatten(0, 1), cond.repeat_interleave(m, dim=0))
+    distances = (candidates.reshape(batch, m, -1) - targets.reshape(batch, 1, -1)).norm(dim=-1)
+    rejected = distances.detach() < epsilon
+    masked = distances.masked_fill(rejected, float("inf"))
+    nearest = masked.min(dim=1).values
+    keep = torch.isfinite(nearest)
+    return nearest[keep].mean() if keep.any() else None
+
+
+class IMLEAgent(BaseAgent):
+    """Behaviour cloning with IMLE Policy, a Stable-Baselines3-style agent.
+
+    >>> agent = IMLEAgent("MlpPolicy", env, seed=0, down_dims=(64, 128, 256))
+    >>> agent.learn("datasets/pusht/pusht_expert_200.hdf5", n_steps=20_000, progress_bar=True)
+    >>> action, state = agent.predict(obs)            # SB3's batching rules
+    >>> chunks = agent.sample(obs, n=32)              # (32, T_p, action_dim) proposals
+    >>> agent.save("pusht.zip"); agent = IMLEAgent.load("pusht.zip", env=env)
+
+    ``predict`` keeps, per env index, the last ``obs_horizon`` observations, the queue of
+    planned actions and a random generator; this context is returned as ``state``. Pass
+    it back to continue those rollouts, or leave it None to use the agent's own (call
+    :meth:`reset` between episodes, or pass ``episode_start``). ``deterministic=True``
+    seeds each env's latents by its index: the same observations give the same actions,
+    still a sampled mode, never an average. With ``consistency=True`` each re-plan draws
+    ``n_candidates`` chunks in one pass and keeps the one that best continues the
+    previous plan (Algorithm 2), choosing at random every ``reset_period`` re-plans.
+    """
+
+    config_class = IMLEConfig
+
+    def _loss(self, cond, actions, model: nn.ModuleDict | None = None):
+        model = model if model is not None else self.model
+        cfg = self.config
+        return rs_imle_loss(model["generator"], cond, actions, cfg.n_samples, cfg.epsilon,
+                            cfg.candidate_autocast and model.training)
+
+    def _generate(self, model, cond, z):
+        return model["generator"](z, cond)
+
+    def _plan(self, cond: torch.Tensor, envs: list[EnvContext]) -> torch.Tensor:
+        cfg = self.config
+        if not cfg.consistency:
+            return super()._plan(cond, envs)
+        k, shape = cfg.n_candidates, self.chunk_shape
+        z = torch.cat([torch.randn((k, *shape), generator=e.generator) for e in envs])
+        candidates = self._generate(self.ema.averaged, cond.repeat_interleave(k, dim=0),
+                                    z.to(self.device)).view(len(envs), k, *shape)
+        overlap = cfg.pred_horizon - cfg.action_horizon
+        picks = []
+        for j, env in enumerate(envs):
+            if env.previous_chunk is None or env.n_replans % cfg.reset_period == 0 or overlap <= 0:
+                picks.append(0)  # candidates are i.i.d., so the first is a random choice
+                continue
+            # The previous chunk's steps T_a.. and a candidate's steps 0.. are the same times.
+            tail = env.previous_chunk[cfg.action_horizon:]
+            gaps = (candidates[j, :, :overlap] - tail).flatten(1).norm(dim=1)
+            picks.append(int(gaps.argmin()))
+        return candidates[torch.arange(len(envs)), torch.tensor(picks)]

@@ -1,0 +1,202 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+import imle_gym  # noqa: F401
+from imle_agents import IMLEAgent
+from imle_agents.common.normalizer import MinMaxNormalizer
+from imle_gym.demos import DemoDataset, Episode
+
+TINY = {"down_dims": (16, 32), "n_groups": 4, "batch_size": 16, "n_samples": 4,
+        "warmup_steps": 2}
+
+
+@pytest.fixture(scope="module")
+def pusht_agent(pusht_demos):
+    env = gym.make("imle/PushT-v0")
+    agent = IMLEAgent("MlpPolicy", env, seed=0, **TINY)
+    return agent.learn(pusht_demos.subset(10, seed=0), n_steps=20)
+
+
+def toy_modes(n=20, minority=4, seed=0):
+    """1-D conditional toy: a = 1 + 0.3 o (80% of demos) or a = -1 + 0.3 o (20%)."""
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(-1, 1, n)
+    mode = np.arange(n) < n - minority
+    a = np.where(mode, 1 + 0.3 * o, -1 + 0.3 * o)
+    episodes = [Episode(actions=np.array([[a[i]]], np.float32),
+                        obs={"x": np.array([[o[i]]], np.float32)}, name=f"demo_{i}")
+                for i in range(n)]
+    return DemoDataset(episodes)
+
+
+def test_learns_every_mode_from_20_samples_including_a_20_percent_one():
+    agent = IMLEAgent(
+        "MlpPolicy", observation_space=spaces.Box(-1, 1, (1,), np.float32),
+        action_space=spaces.Box(-3, 3, (1,), np.float32), seed=0, backbone="mlp",
+        obs_horizon=1, pred_horizon=1, action_horizon=1, mlp_hidden=(64, 64), batch_size=20,
+        learning_rate=1e-3, warmup_steps=20, valid_fraction=0.0, ema_decay=0.9,
+    ).learn(toy_modes(), n_steps=600)
+    for x in (-0.8, 0.0, 0.5):
+        samples = agent.sample(np.array([x], np.float32), n=400, seed=1)[:, 0, 0]
+        major = np.abs(samples - (1 + 0.3 * x)) < 0.25
+        minor = np.abs(samples - (-1 + 0.3 * x)) < 0.25
+        assert major.mean() > 0.5, (x, major.mean())
+        assert minor.sum() >= 4, (x, minor.mean())  # the 20% mode is not averaged away
+        assert np.abs(samples - (-1 + 0.3 * x)).min() < 0.1
+        assert np.abs(samples - 0.3 * x).min() > 0.0  # sanity: samples are not one value
+
+
+def test_policy_alias_must_match_the_space():
+    env = gym.make("imle/PushT-v0", obs_type="pixels")
+    with pytest.raises(ValueError, match="CnnPolicy"):
+        IMLEAgent("MlpPolicy", env, **TINY)
+    with pytest.raises(ValueError, match="unknown policy"):
+        IMLEAgent("TransformerPolicy", env, **TINY)
+    with pytest.raises(TypeError, match="unknown config key"):
+        IMLEAgent("CnnPolicy", env, n_sample=3)
+    with pytest.raises(ValueError, match="pred_horizon"):
+        IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), pred_horizon=6, action_horizon=8)
+
+
+def test_normaliser_maps_constant_dims_to_zero():
+    data = np.array([[0.0, 5.0, 2.0], [10.0, 5.0, 4.0]])
+    norm = MinMaxNormalizer.fit(data)
+    y = norm.normalize(torch.tensor(data, dtype=torch.float32))
+    torch.testing.assert_close(y, torch.tensor([[-1.0, 0.0, -1.0], [1.0, 0.0, 1.0]]))
+    torch.testing.assert_close(norm.unnormalize(y), torch.tensor(data, dtype=torch.float32))
+
+
+def test_predict_follows_sb3_batching(pusht_agent):
+    env = gym.make("imle/PushT-v0")
+    obs, _ = env.reset(seed=0)
+    action, state = pusht_agent.predict(obs)
+    assert action.shape == (2,) and env.action_space.contains(action)
+    batch, _ = pusht_agent.predict(np.stack([obs] * 3))
+    assert batch.shape == (3, 2)
+    with pytest.raises(ValueError, match=r"expected \(5,\)"):
+        pusht_agent.predict(obs[:4])
+    bad = obs.copy()
+    bad[0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        pusht_agent.predict(bad)
+
+
+def test_deterministic_predictions_repeat_and_contexts_are_independent(pusht_agent):
+    env = gym.make("imle/PushT-v0")
+    obs, _ = env.reset(seed=0)
+    obs2 = np.stack([obs, obs])
+
+    def actions(state=None, steps=10):
+        out = []
+        for _ in range(steps):
+            a, state = pusht_agent.predict(obs2, state=state, deterministic=True,
+                                           episode_start=None if out else np.ones(2, bool))
+            out.append(a)
+        return np.array(out), state
+
+    first, state = actions()
+    second, _ = actions()
+    np.testing.assert_array_equal(first, second)
+    assert not np.allclose(first[:, 0], first[:, 1])  # per-env generators differ
+    assert len(state) == 2 and len(state.envs[0].queue) == 6  # two plans of 8, 10 executed
+
+
+def test_save_load_gives_identical_predictions(pusht_agent, tmp_path):
+    env = gym.make("imle/PushT-v0")
+    path = pusht_agent.save(tmp_path / "agent.zip")
+    loaded = IMLEAgent.load(path, env=env, device="cpu")
+    obs = np.stack([env.reset(seed=s)[0] for s in range(4)])
+    a, _ = pusht_agent.predict(obs, deterministic=True, state=None, episode_start=np.ones(4))
+    b, _ = loaded.predict(obs, deterministic=True, state=None, episode_start=np.ones(4))
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(pusht_agent.sample(obs[0], n=5, seed=3),
+                                  loaded.sample(obs[0], n=5, seed=3))
+    assert loaded.num_steps == pusht_agent.num_steps and loaded.config == pusht_agent.config
+
+
+def test_checkpoint_errors_are_clear(pusht_agent, tmp_path):
+    import json
+    import zipfile
+
+    path = pusht_agent.save(tmp_path / "agent.zip")
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a checkpoint zip"):
+        IMLEAgent.load(tmp_path / "junk.zip")
+    with zipfile.ZipFile(path) as zf:
+        files = {n: zf.read(n) for n in zf.namelist()}
+    meta = json.loads(files["meta.json"])
+    for change, message in ((("format_version", 99), "upgrade"),
+                            (("agent_class", "DiffusionAgent"), "DiffusionAgent.load")):
+        bad = dict(meta)
+        bad[change[0]] = change[1]
+        target = tmp_path / f"{change[0]}.zip"
+        with zipfile.ZipFile(target, "w") as zf:
+            for name, data in files.items():
+                zf.writestr(name, json.dumps(bad) if name == "meta.json" else data)
+        with pytest.raises(ValueError, match=message):
+            IMLEAgent.load(target)
+    with pytest.raises(ValueError, match="spaces"):
+        IMLEAgent.load(path, env=gym.make("imle/PushT-v0", obs_type="keypoints"))
+
+
+def test_resume_continues_steps_and_optimiser(pusht_agent, pusht_demos, tmp_path):
+    path = pusht_agent.save(tmp_path / "agent.zip")
+    resumed = IMLEAgent.load(path)
+    assert resumed.optimizer.state_dict()["state"]  # Adam moments came back
+    resumed.learn(pusht_demos.subset(10, seed=0), n_steps=3)
+    assert resumed.num_steps == pusht_agent.num_steps + 3
+
+
+def test_demos_must_match_the_agent(pusht_demos):
+    agent = IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0", obs_type="keypoints"), **TINY)
+    with pytest.raises(ValueError, match="obs_key"):
+        agent.learn(pusht_demos.subset(2), n_steps=1)
+
+
+def test_callback_returning_false_stops_training(pusht_demos):
+    agent = IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), **TINY)
+    agent.learn(pusht_demos.subset(4), n_steps=50, callback=lambda a: a.num_steps < 5)
+    assert agent.num_steps == 5
+
+
+def test_runs_under_sb3_evaluate_policy(pusht_agent):
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    env = gym.make("imle/PushT-v0", max_episode_steps=20)
+    mean, _ = evaluate_policy(pusht_agent, env, n_eval_episodes=2, warn=False)
+    assert np.isfinite(mean)
+
+
+def test_image_and_dict_policies_train_and_act(pusht_demos):
+    ds = pusht_demos.subset(1, seed=0)
+    ds.episodes[0] = ds.episodes[0]  # one short episode is enough
+    pixels = ds.render_obs("pixels_agent_pos")
+    env = gym.make("imle/PushT-v0", obs_type="pixels_agent_pos")
+    agent = IMLEAgent("MultiInputPolicy", env, **{**TINY, "batch_size": 2})
+    agent.learn(pixels, n_steps=1)
+    obs, _ = env.reset(seed=0)
+    assert agent.predict(obs)[0].shape == (2,)
+    env = gym.make("imle/PushT-v0", obs_type="pixels")
+    agent = IMLEAgent("CnnPolicy", env, **{**TINY, "batch_size": 2})
+    agent.learn(pixels, n_steps=1)
+    assert agent.predict(env.reset(seed=0)[0])[0].shape == (2,)
+
+
+def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent):
+    from imle_agents.common.context import PolicyContext
+
+    agent = IMLEAgent.load(pusht_agent.save("/tmp/_consistency.zip"), consistency=True,
+                           n_candidates=5, reset_period=10)
+    ctx = PolicyContext(1, 2, 0, True, torch.Generator())
+    env = ctx.envs[0]
+    env.n_replans = 3
+    env.previous_chunk = torch.full((16, 2), 0.5)
+    candidates = torch.stack([torch.full((16, 2), v) for v in (-1.0, 0.0, 0.45, 0.9, 1.0)])
+    agent._generate = lambda model, cond, z: candidates
+    chosen = agent._plan(torch.zeros(1, 4), [env])
+    torch.testing.assert_close(chosen[0], candidates[2])
+    env.n_replans = 10  # a reset re-plan chooses at random (the first i.i.d. candidate)
+    torch.testing.assert_close(agent._plan(torch.zeros(1, 4), [env])[0], candidates[0])
