@@ -7,8 +7,12 @@
 
 __version__ = "0.1.0"
 
+from imle_agents.diffusion import DiffusionAgent, DiffusionConfig  # noqa: E402
+from imle_agents.flow_matching import FlowMatchingAgent, FlowMatchingConfig  # noqa: E402
 from imle_agents.imle import IMLEAgent, IMLEConfig, rs_imle_loss  # noqa: E402
 
-AGENTS = {"imle": IMLEAgent}
+#: The agents behind ``imle train --agent NAME``.
+AGENTS = {"imle": IMLEAgent, "diffusion": DiffusionAgent, "flow": FlowMatchingAgent}
 
-__all__ = ["AGENTS", "IMLEAgent", "IMLEConfig", "rs_imle_loss"]
+__all__ = ["AGENTS", "DiffusionAgent", "DiffusionConfig", "FlowMatchingAgent",
+           "FlowMatchingConfig", "IMLEAgent", "IMLEConfig", "rs_imle_loss"]

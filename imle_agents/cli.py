@@ -111,7 +111,11 @@ def cmd_train(args: argparse.Namespace) -> None:
     if args.resume:
         agent = cls.load(args.resume)
     else:
-        config = {**(CPU_PRESET if args.preset == "cpu" else {}), **_parse_kwargs(args.config)}
+        from dataclasses import fields
+
+        known = {f.name for f in fields(cls.config_class)}
+        preset = {k: v for k, v in CPU_PRESET.items() if k in known} if args.preset == "cpu" else {}
+        config = {**preset, **_parse_kwargs(args.config)}
         env = imle_gym.make(env_id, **ds.env_kwargs)
         policy = args.policy or _default_policy(env.observation_space)
         agent = cls(policy, env, seed=args.seed, verbose=args.verbose, **config)
@@ -159,6 +163,23 @@ def _all_agents():
     return AGENTS.values()
 
 
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def cmd_bench(args: argparse.Namespace, extra: list[str]) -> None:
+    import runpy
+
+    script = BENCHMARKS / f"{args.suite.replace('-', '_')}.py"
+    if not script.exists():
+        suites = sorted(p.stem.replace("_", "-") for p in BENCHMARKS.glob("*.py")
+                        if p.stem != "common")
+        raise SystemExit(f"no benchmark suite {args.suite!r}; suites: {suites} "
+                         "(benchmarks/ ships with the source tree)")
+    sys.path.insert(0, str(BENCHMARKS))
+    sys.argv = [str(script), *extra]
+    runpy.run_path(str(script), run_name="__main__")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imle", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -167,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/demo", help="report folder")
     p.add_argument("--demos", default=str(DEFAULT_DEMOS),
                    help="demo file (default: the shipped Push-T expert demos)")
-    p.add_argument("--minutes", type=float, default=10.0, help="training wall-clock budget")
+    p.add_argument("--minutes", type=float, default=11.0, help="training wall-clock budget")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_demo)
@@ -202,6 +223,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the result as JSON here")
     p.set_defaults(func=cmd_eval)
 
+    p = sub.add_parser("bench", help="run a benchmark suite from benchmarks/ (speed, modes, "
+                       "env-speed, train-step); its own flags follow")
+    p.add_argument("suite")
+    p.set_defaults(func=cmd_bench)
+
     p = sub.add_parser("collect", help="record scripted-expert demos into an HDF5 file")
     p.add_argument("--env", default="imle/PushT-v0")
     p.add_argument("-n", type=int, default=200, help="episodes to keep")
@@ -228,9 +254,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = build_parser().parse_args(argv)
+    args, extra = build_parser().parse_known_args(argv)
+    if extra and args.command != "bench":
+        build_parser().parse_args(argv)  # reports the unknown arguments
     try:
-        args.func(args)
+        if args.command == "bench":
+            args.func(args, extra)
+        else:
+            args.func(args)
     except (FileNotFoundError, FileExistsError, KeyError, ValueError) as err:
         print(f"imle {args.command}: error: {err}", file=sys.stderr)
         raise SystemExit(2) from err

@@ -31,6 +31,7 @@ class IMLEConfig(AgentConfig):
     candidate_autocast: bool = False  # generate training candidates in bfloat16 (CPU: ~1.4x)
     consistency: bool = False  # Algorithm 2: pick the candidate that continues the plan
     n_candidates: int = 32  # candidates per re-plan with consistency
+    consistency_steps: int | None = None  # overlapping steps compared (None: all T_p - T_a)
     reset_period: int = 10  # every this many re-plans, pick at random instead
 
     def __post_init__(self) -> None:
@@ -126,13 +127,15 @@ class IMLEAgent(BaseAgent):
         candidates = self._generate(self.ema.averaged, cond.repeat_interleave(k, dim=0),
                                     z.to(self.device)).view(len(envs), k, *shape)
         overlap = cfg.pred_horizon - cfg.action_horizon
+        if cfg.consistency_steps is not None:
+            overlap = min(overlap, cfg.consistency_steps)
         picks = []
         for j, env in enumerate(envs):
             if env.previous_chunk is None or env.n_replans % cfg.reset_period == 0 or overlap <= 0:
                 picks.append(0)  # candidates are i.i.d., so the first is a random choice
                 continue
             # The previous chunk's steps T_a.. and a candidate's steps 0.. are the same times.
-            tail = env.previous_chunk[cfg.action_horizon:]
+            tail = env.previous_chunk[cfg.action_horizon:cfg.action_horizon + overlap]
             gaps = (candidates[j, :, :overlap] - tail).flatten(1).norm(dim=1)
             picks.append(int(gaps.argmin()))
         return candidates[torch.arange(len(envs)), torch.tensor(picks)]

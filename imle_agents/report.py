@@ -125,7 +125,7 @@ def print_table(results: dict[str, EvalResult]) -> None:
         print(f"{key:<{width}}  {r.score:.3f}   {r.success_rate:>6.0%}  {len(r.scores):>8}")
 
 
-def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 10.0,
+def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11.0,
              episodes: int = 50, seed: int = 0) -> dict:
     """Train IMLEAgent on Push-T demos for ``minutes``, evaluate, and report to ``out``."""
     import torch

@@ -50,7 +50,6 @@ class BaseAgent:
     config_class: type[AgentConfig] = AgentConfig
     #: Policy aliases as in SB3: which kind of observation space each one takes.
     policy_aliases = {"MlpPolicy": "vector", "CnnPolicy": "image", "MultiInputPolicy": "dict"}
-    timestep_embed_dim: int | None = None  # baselines that condition on time set this
 
     def __init__(
         self,
@@ -143,12 +142,13 @@ class BaseAgent:
         image_shapes = {k: tuple(s.shape) for k, s in self.obs_spaces.items() if _is_image(s)}
         encoder = ObsEncoder(vector_dims, image_shapes, cfg.obs_horizon, cfg.crop_fraction)
         action_dim = int(self.action_space.shape[0])
+        time_dim = getattr(cfg, "timestep_embed_dim", None)  # the baselines condition on time
         if cfg.backbone == "unet":
             generator = ConditionalUnet1D(action_dim, encoder.out_dim, cfg.down_dims,
-                                          cfg.kernel_size, cfg.n_groups, self.timestep_embed_dim)
+                                          cfg.kernel_size, cfg.n_groups, time_dim)
         else:
             generator = MlpGenerator(action_dim, encoder.out_dim, cfg.pred_horizon,
-                                     cfg.mlp_hidden, self.timestep_embed_dim)
+                                     cfg.mlp_hidden, time_dim)
         return nn.ModuleDict({"encoder": encoder, "generator": generator})
 
     def _lr_factor(self, step: int) -> float:

@@ -1,0 +1,49 @@
+"""Flow Matching baseline: a linear probability path, velocity target, Euler steps."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from imle_agents.common.base import BaseAgent
+from imle_agents.common.config import AgentConfig
+
+TIME_SCALE = 100.0  # t in [0, 1] is embedded as t * 100, like a diffusion step index
+
+
+@dataclass
+class FlowMatchingConfig(AgentConfig):
+    """:class:`AgentConfig` plus the integration settings."""
+
+    n_inference_steps: int = 1  # Euler steps from noise to a chunk (the paper's baseline: 1)
+    timestep_embed_dim: int = 128
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_inference_steps < 1:
+            raise ValueError("n_inference_steps must be at least 1")
+
+
+class FlowMatchingAgent(BaseAgent):
+    """Flow Matching (x_t = t x1 + (1 - t) x0, target x1 - x0) with IMLEAgent's API."""
+
+    config_class = FlowMatchingConfig
+
+    def _loss(self, cond, actions, model=None):
+        model = model if model is not None else self.model
+        noise = torch.randn_like(actions)
+        t = torch.rand(len(actions), device=actions.device)
+        x_t = t.view(-1, 1, 1) * actions + (1 - t.view(-1, 1, 1)) * noise
+        velocity = model["generator"](x_t, cond, t * TIME_SCALE)
+        return F.mse_loss(velocity, actions - noise)
+
+    def _generate(self, model, cond, z):
+        """Integrate the learned velocity from noise z at t = 0 to a chunk at t = 1."""
+        k = self.config.n_inference_steps
+        x = z
+        for i in range(k):
+            t = torch.full((len(x),), i / k, device=x.device)
+            x = x + model["generator"](x, cond, t * TIME_SCALE) / k
+        return x
