@@ -146,6 +146,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
     if cls is None:
         raise SystemExit(f"{args.checkpoint} holds an unknown agent {meta.get('agent_class')!r}")
     overrides = {} if args.consistency is None else {"consistency": args.consistency == "on"}
+    if overrides and cls.__name__ != "IMLEAgent":
+        raise SystemExit("--consistency applies to IMLE checkpoints only")
     agent = cls.load(args.checkpoint, **overrides)
     result = evaluate(agent, args.env, args.episodes, seed=args.seed, n_envs=args.n_envs,
                       record_episodes=4 if args.video else 0)
@@ -262,7 +264,7 @@ def main(argv: list[str] | None = None) -> None:
             args.func(args, extra)
         else:
             args.func(args)
-    except (FileNotFoundError, FileExistsError, KeyError, ValueError) as err:
+    except (FileNotFoundError, FileExistsError, KeyError, ValueError, TypeError) as err:
         print(f"imle {args.command}: error: {err}", file=sys.stderr)
         raise SystemExit(2) from err
 

@@ -128,15 +128,12 @@ def print_table(results: dict[str, EvalResult]) -> None:
 def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11.0,
              episodes: int = 50, seed: int = 0) -> dict:
     """Train IMLEAgent on Push-T demos for ``minutes``, evaluate, and report to ``out``."""
-    import torch
-
     import imle_gym
     from imle_agents import IMLEAgent
     from imle_gym import demos as demo_store
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     if demos_path is None or not Path(demos_path).exists():
         from imle_gym.experts.collect import collect
 
