@@ -263,7 +263,8 @@ class BaseAgent:
         from the speed of the first steps). With several given, the first to end wins.
         Training continues from ``num_steps`` (after :meth:`load`, from the checkpoint's
         optimiser, schedule and EMA). ``eval_env`` (an env id) with ``eval_freq`` scores
-        the agent every ``eval_freq`` steps and keeps the best weights in ``best_state``.
+        the agent every ``eval_freq`` steps; ``agent.eval_callback`` then holds the scores
+        (``history``) and the best EMA weights (``best_state``, ``restore_best()``).
         """
         demos = self._as_demos(demos)
         self._match_demos(demos)

@@ -88,7 +88,11 @@ class TimeLimitCallback(BaseCallback):
 
 
 class EvalCallback(BaseCallback):
-    """Every ``eval_freq`` gradient steps, score the agent; keep and save the best."""
+    """Every ``eval_freq`` gradient steps, score the agent; keep (and save) the best.
+
+    The best EMA weights stay in ``best_state``; ``restore_best()`` loads them back into
+    the agent, and ``best_model_save_path`` also writes that checkpoint when it improves.
+    """
 
     def __init__(self, env_id: str, eval_freq: int, n_episodes: int = 10,
                  env_kwargs: dict | None = None, best_model_save_path: str | None = None,
@@ -98,6 +102,8 @@ class EvalCallback(BaseCallback):
         self.eval_freq, self.n_episodes, self.seed = eval_freq, n_episodes, seed
         self.best_model_save_path = best_model_save_path
         self.best_score = -float("inf")
+        self.best_state: dict | None = None
+        self.best_step: int | None = None
         self.history: list[tuple[int, float, float]] = []  # (step, score, success rate)
         self.verbose = verbose
 
@@ -113,10 +119,18 @@ class EvalCallback(BaseCallback):
             print(f"step {self.num_steps}: score {result.score:.3f} "
                   f"success {result.success_rate:.0%}")
         if result.score > self.best_score:
-            self.best_score = result.score
+            self.best_score, self.best_step = result.score, self.num_steps
+            self.best_state = {k: v.detach().clone()
+                               for k, v in self.agent.ema.averaged.state_dict().items()}
             if self.best_model_save_path:
                 self.agent.save(Path(self.best_model_save_path))
         return True
+
+    def restore_best(self) -> None:
+        """Load the best-scoring EMA weights seen so far into the agent."""
+        if self.best_state is None:
+            raise RuntimeError("no evaluation has run yet")
+        self.agent.ema.averaged.load_state_dict(self.best_state)
 
 
 def to_callback(callback) -> BaseCallback | None:

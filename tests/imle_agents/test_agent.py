@@ -200,3 +200,16 @@ def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent):
     torch.testing.assert_close(chosen[0], candidates[2])
     env.n_replans = 10  # a reset re-plan chooses at random (the first i.i.d. candidate)
     torch.testing.assert_close(agent._plan(torch.zeros(1, 4), [env])[0], candidates[0])
+
+
+def test_periodic_evaluation_keeps_the_best_weights(pusht_demos, tmp_path):
+    from imle_agents.common.callbacks import EvalCallback
+
+    agent = IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), **TINY)
+    best = EvalCallback("imle/PushT-v0", eval_freq=2, n_episodes=1,
+                        best_model_save_path=str(tmp_path / "best.zip"))
+    agent.learn(pusht_demos.subset(2), n_steps=4, callback=best)
+    assert [h[0] for h in best.history] == [2, 4]
+    assert best.best_score == max(h[1] for h in best.history)
+    assert (tmp_path / "best.zip").exists() and best.best_state is not None
+    best.restore_best()
