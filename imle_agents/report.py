@@ -82,7 +82,7 @@ def plot_pusht_modes(path: Path, agent, seeds=(100000, 100001, 100002, 100003),
         ax.set_yticks([])
     env.close()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path
 
