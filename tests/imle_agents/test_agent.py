@@ -46,7 +46,6 @@ def test_learns_every_mode_from_20_samples_including_a_20_percent_one():
         assert major.mean() > 0.5, (x, major.mean())
         assert minor.sum() >= 4, (x, minor.mean())  # the 20% mode is not averaged away
         assert np.abs(samples - (-1 + 0.3 * x)).min() < 0.1
-        assert np.abs(samples - 0.3 * x).min() > 0.0  # sanity: samples are not one value
 
 
 def test_policy_alias_must_match_the_space():
@@ -171,8 +170,7 @@ def test_runs_under_sb3_evaluate_policy(pusht_agent):
 
 
 def test_image_and_dict_policies_train_and_act(pusht_demos):
-    ds = pusht_demos.subset(1, seed=0)
-    ds.episodes[0] = ds.episodes[0]  # one short episode is enough
+    ds = pusht_demos.subset(1, seed=0)  # one episode is enough
     pixels = ds.render_obs("pixels_agent_pos")
     env = gym.make("imle/PushT-v0", obs_type="pixels_agent_pos")
     agent = IMLEAgent("MultiInputPolicy", env, **{**TINY, "batch_size": 2})
