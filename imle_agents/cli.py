@@ -142,7 +142,9 @@ def cmd_eval(args: argparse.Namespace) -> None:
     from imle_agents.report import print_table, write_video
 
     meta, _, _ = load_checkpoint(args.checkpoint)
-    cls = {c.__name__: c for c in _all_agents()}.get(meta.get("agent_class"))
+    from imle_agents import AGENTS
+
+    cls = {c.__name__: c for c in AGENTS.values()}.get(meta.get("agent_class"))
     if cls is None:
         raise SystemExit(f"{args.checkpoint} holds an unknown agent {meta.get('agent_class')!r}")
     overrides = {} if args.consistency is None else {"consistency": args.consistency == "on"}
@@ -157,12 +159,6 @@ def cmd_eval(args: argparse.Namespace) -> None:
         print(f"video: {args.video}")
     if args.json:
         Path(args.json).write_text(json.dumps(result.as_dict(), indent=2))
-
-
-def _all_agents():
-    from imle_agents import AGENTS
-
-    return AGENTS.values()
 
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"

@@ -21,7 +21,7 @@ from gymnasium import spaces
 from torch import nn
 from tqdm.auto import tqdm
 
-from imle_agents.common.callbacks import TimeLimitCallback, to_callback
+from imle_agents.common.callbacks import EvalCallback, TimeLimitCallback, to_callback
 from imle_agents.common.checkpoint import load_checkpoint, save_checkpoint
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.context import EnvContext, PolicyContext
@@ -290,8 +290,6 @@ class BaseAgent:
         if max_minutes is not None:
             callbacks.append(TimeLimitCallback(max_minutes))
         if eval_env is not None and eval_freq > 0:
-            from imle_agents.common.callbacks import EvalCallback
-
             self.eval_callback = EvalCallback(eval_env, eval_freq, n_eval_episodes,
                                               env_kwargs=self.env_kwargs)
             callbacks.append(self.eval_callback)

@@ -94,9 +94,10 @@ class DemoDataset(Sequence):
         """
         names = {e.name for e in self.episodes}
         if "train" in self.masks and "valid" in self.masks:
-            train = [e for e in self.episodes if e.name in set(self.masks["train"])]
-            valid = [e for e in self.episodes if e.name in set(self.masks["valid"])]
-            if train and names <= set(self.masks["train"]) | set(self.masks["valid"]):
+            train_names, valid_names = set(self.masks["train"]), set(self.masks["valid"])
+            train = [e for e in self.episodes if e.name in train_names]
+            valid = [e for e in self.episodes if e.name in valid_names]
+            if train and names <= train_names | valid_names:
                 return self._replace(train), (self._replace(valid) if valid else None)
         valid_idx = set(random_valid_indices(len(self), valid_fraction, seed))
         if not valid_idx:
