@@ -1,6 +1,6 @@
-"""Env steps per second of imle/PushT-v0 against gym-pusht, measured in one run.
+"""Env steps per second of an imle/ env (Push-T: against gym-pusht, in one run).
 
-    python benchmarks/env_speed.py [--gym-pusht PATH] [--steps 3000] [--repeats 5]
+    python benchmarks/env_speed.py [--env imle/PushT-v0] [--gym-pusht PATH] [--steps 3000]
 
 gym-pusht 0.1.8 needs pymunk < 7, which cannot sit beside ours: install it into a folder
 of its own (``pip install --target PATH --no-deps gym-pusht==0.1.8 'pymunk>=6,<7'``) and
@@ -22,8 +22,8 @@ import json, time, numpy as np, gymnasium as gym
 {imports}
 env = gym.make({env_id!r}, obs_type={obs_type!r})
 env.reset(seed=0)
-rng = np.random.default_rng(0)
-actions = rng.uniform(0, 512, ({steps}, 2)).astype(np.float32)
+env.action_space.seed(0)
+actions = [env.action_space.sample() for _ in range({steps})]
 rates = []
 for _ in range({repeats}):
     start = time.perf_counter()
@@ -50,24 +50,28 @@ def measure(env_id: str, imports: str, obs_type: str, steps: int, repeats: int,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--gym-pusht", default=None, help="folder gym-pusht is installed in")
+    parser.add_argument("--env", default="imle/PushT-v0")
+    parser.add_argument("--gym-pusht", default=None,
+                        help="folder gym-pusht is installed in (Push-T only)")
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
-    rows, data = [], {"machine": machine(), "steps": args.steps, "repeats": args.repeats}
+    rows, data = [], {"machine": machine(), "env": args.env, "steps": args.steps,
+                      "repeats": args.repeats}
     for obs_type in ("state", "pixels"):
-        ours = measure("imle/PushT-v0", "import imle_gym", obs_type, args.steps, args.repeats)
+        ours = measure(args.env, "import imle_gym", obs_type, args.steps, args.repeats)
         theirs = None
-        if args.gym_pusht:
+        if args.gym_pusht and args.env == "imle/PushT-v0":
             theirs = measure("gym_pusht/PushT-v0", "import gym_pusht", obs_type, args.steps,
                              args.repeats, args.gym_pusht)
-        data[obs_type] = {"imle/PushT-v0": ours, "gym_pusht/PushT-v0": theirs}
+        data[obs_type] = {args.env: ours, "gym_pusht/PushT-v0": theirs}
         rows.append([obs_type, f"{ours:,.0f}", "-" if theirs is None else f"{theirs:,.0f}",
                      "-" if theirs is None else f"{ours / theirs:.2f}x"])
-    table = markdown_table(["obs_type", "imle/PushT-v0 steps/s", "gym-pusht 0.1.8 steps/s",
+    table = markdown_table(["obs_type", f"{args.env} steps/s", "gym-pusht 0.1.8 steps/s",
                             "ratio"], rows)
-    write_results(Path(args.out), "env_speed", table, data)
+    name = "env_speed" + ("" if args.env == "imle/PushT-v0" else "_" + args.env.split("/")[-1])
+    write_results(Path(args.out), name, table, data)
 
 
 if __name__ == "__main__":

@@ -178,6 +178,64 @@ def cmd_bench(args: argparse.Namespace, extra: list[str]) -> None:
     runpy.run_path(str(script), run_name="__main__")
 
 
+def cmd_serve(args: argparse.Namespace) -> None:
+    import logging
+
+    from imle_gym.real import RobotServer, load_driver
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    kwargs = json.loads(args.driver_kwargs) if args.driver_kwargs else {}
+    server = RobotServer(load_driver(args.driver, **kwargs), bind=args.bind, token=args.token,
+                         lockstep=args.lockstep, watchdog_s=args.watchdog,
+                         lease_s=args.lease, max_relative_target=args.max_relative_target)
+    print(f"imle serve: {args.driver} on {server.endpoint} "
+          f"({'lockstep' if args.lockstep else f'{server.driver.control_hz:g} Hz'}); Ctrl-C stops")
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        print("stopped; the robot was told to hold")
+
+
+def cmd_record(args: argparse.Namespace) -> None:
+    from imle_gym.demos.store import DemoWriter
+    from imle_gym.envs.real_robot import RealRobotEnv
+    from imle_gym.real.record import ExpertTeleop, MouseTeleop, record
+
+    env = RealRobotEnv(args.robot, token=args.token, render_mode="rgb_array")
+    info = env.server_info
+    if args.teleop == "expert":
+        if not info.get("env_id"):
+            raise ValueError("--teleop expert needs a sim driver (the server names no env)")
+        teleop = ExpertTeleop(info["env_id"])
+    else:
+        teleop = MouseTeleop(env)
+    env_id = info.get("env_id") or "imle/RealRobot-v0"
+    env_kwargs = info.get("env_kwargs") if info.get("env_id") else {"address": args.robot}
+
+    def keep(attempt: int, summary: dict) -> bool:
+        text = (f"episode {attempt}: {summary['steps']} steps, max reward "
+                f"{summary['max_reward']:.2f}, success {summary['success']}")
+        if args.yes:
+            print(text + ": kept")
+            return True
+        return input(text + ". Keep it? [y/N] ").strip().lower().startswith("y")
+
+    writer = DemoWriter(args.out, env_id, env_kwargs, overwrite=args.overwrite,
+                        attrs={"recorded_with": "imle record", "teleop": args.teleop})
+    try:
+        summaries = record(env, teleop, writer, args.n, keep, seed=args.seed,
+                           obs_type=info.get("obs_key", "obs"))
+    except KeyboardInterrupt:
+        writer.abort()
+        print(f"\ninterrupted: kept episodes are in {writer.partial}; it loads as it is")
+        env.close()
+        raise SystemExit(130) from None
+    writer.close()
+    env.close()
+    kept = sum(s["kept"] for s in summaries)
+    print(f"kept {kept} of {len(summaries)} episodes -> {args.out}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imle", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -239,6 +297,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_collect)
 
+    p = sub.add_parser("serve", help="serve a robot (or a sim as one) to imle/RealRobot-v0")
+    p.add_argument("--driver", default="sim:imle/PushT-v0",
+                   help="sim:ENV_ID or package.module:DriverClass")
+    p.add_argument("--driver-kwargs", default=None, help="JSON kwargs for the driver")
+    p.add_argument("--bind", default="127.0.0.1:5555",
+                   help="host:port (loopback by default; 0.0.0.0:PORT serves the network)")
+    p.add_argument("--token", default=None, help="shared secret (default $IMLE_ROBOT_TOKEN)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="step once per request instead of at the control rate (sims)")
+    p.add_argument("--watchdog", type=float, default=0.5,
+                   help="hold the robot after this many seconds without a command")
+    p.add_argument("--lease", type=float, default=10.0,
+                   help="release control after this many silent seconds")
+    p.add_argument("--max-relative-target", type=float, default=None,
+                   help="cap on each action value's change per step")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("record", help="record teleoperated demos from a served robot")
+    p.add_argument("--robot", default="127.0.0.1:5555", help="server address host:port")
+    p.add_argument("--token", default=None, help="shared secret (default $IMLE_ROBOT_TOKEN)")
+    p.add_argument("--teleop", choices=["mouse", "expert"], default="mouse",
+                   help="mouse: a person in a pygame window; expert: the sim's scripted expert")
+    p.add_argument("-n", type=int, default=20, help="episodes to keep")
+    p.add_argument("-o", "--out", required=True, help="HDF5 file to write")
+    p.add_argument("--seed", type=int, default=None, help="first episode seed (sims)")
+    p.add_argument("--yes", action="store_true", help="keep every episode without asking")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_record)
+
     p = sub.add_parser("info", help="summarise a demo file")
     p.add_argument("file")
     p.set_defaults(func=cmd_info)
@@ -260,7 +347,12 @@ def main(argv: list[str] | None = None) -> None:
             args.func(args, extra)
         else:
             args.func(args)
-    except (FileNotFoundError, FileExistsError, KeyError, ValueError, TypeError) as err:
+    except Exception as err:
+        link = sys.modules.get("imle_gym.real.client")  # loaded only by the robot commands
+        expected = (FileNotFoundError, FileExistsError, KeyError, ValueError, TypeError,
+                    ConnectionError, *((link.RobotRefused,) if link else ()))
+        if not isinstance(err, expected):
+            raise
         print(f"imle {args.command}: error: {err}", file=sys.stderr)
         raise SystemExit(2) from err
 

@@ -69,8 +69,9 @@ class DiffusionAgent(BaseAgent):
         n, k = self.config.n_train_steps, self.config.n_inference_steps
         return [int(round(i * n / k)) for i in reversed(range(k))]
 
-    def _generate(self, model, cond, z, generator: torch.Generator | None = None):
-        """Denoise from x_T = z. DDPM's per-step noise comes from ``generator``."""
+    def _generate(self, model, cond, z, generators: list[torch.Generator] | None = None):
+        """Denoise from x_T = z. DDPM's per-step noise for row i comes from
+        ``generators[i]`` (one per env keeps batched rollouts reproducible per env)."""
         cfg, ac = self.config, self.alphas_cumprod
         x = z
         steps = self._timesteps()
@@ -91,15 +92,15 @@ class DiffusionAgent(BaseAgent):
                 ((1 - beta_t).sqrt() * (1 - a_prev) / (1 - a_t)) * x
             if prev >= 0:
                 var = beta_t * (1 - a_prev) / (1 - a_t)
-                noise = torch.randn(x.shape, generator=generator).to(x.device)
+                noise = (torch.randn(x.shape) if generators is None else
+                         torch.cat([torch.randn((1, *x.shape[1:]), generator=g)
+                                    for g in generators])).to(x.device)
                 x = mean + var.clamp(min=1e-20).sqrt() * noise
             else:
                 x = mean
         return x
 
     def _plan(self, cond: torch.Tensor, envs: list[EnvContext]) -> torch.Tensor:
-        chunks = []
-        for j, env in enumerate(envs):  # each env's own generator keeps rollouts reproducible
-            z = torch.randn((1, *self.chunk_shape), generator=env.generator).to(self.device)
-            chunks.append(self._generate(self.ema.averaged, cond[j:j + 1], z, env.generator))
-        return torch.cat(chunks)
+        generators = [env.generator for env in envs]
+        z = torch.cat([torch.randn((1, *self.chunk_shape), generator=g) for g in generators])
+        return self._generate(self.ema.averaged, cond, z.to(self.device), generators)

@@ -9,13 +9,21 @@ Importing the package registers every environment under the ``imle/`` namespace:
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
+
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (read at its import)
 
 __version__ = "0.1.0"
 
 #: Every environment of the pack: id -> (entry point, max_episode_steps, extra to install).
-ENVS: dict[str, tuple[str, int, str]] = {
+ENVS: dict[str, tuple[str, int | None, str]] = {
     "imle/PushT-v0": ("imle_gym.envs.pusht:PushTEnv", 300, "pusht"),
+    "imle/UR3BlockPush-v0": ("imle_gym.envs.ur3:UR3BlockPushEnv", 350, "mujoco"),
+    # The server says the episode length; the env truncates itself.
+    "imle/RealRobot-v0": ("imle_gym.envs.real_robot:RealRobotEnv", None, "real"),
 }
 
 

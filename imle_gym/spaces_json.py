@@ -10,8 +10,12 @@ from gymnasium import spaces
 
 
 def _array(values: np.ndarray) -> list:
+    """Bounds as a list; a single value when every element shares it (image spaces)."""
+    flat = values.ravel()
+    if flat.size and np.all(flat == flat[0]):
+        flat = flat[:1]
     # JSON has no infinity: write it as a string so any JSON reader accepts the file.
-    return [v if np.isfinite(v) else ("inf" if v > 0 else "-inf") for v in values.ravel().tolist()]
+    return [v if np.isfinite(v) else ("inf" if v > 0 else "-inf") for v in flat.tolist()]
 
 
 def space_to_dict(space: spaces.Space) -> dict[str, Any]:
@@ -29,8 +33,9 @@ def space_from_dict(data: dict[str, Any]) -> spaces.Space:
     kind = data.get("type")
     if kind == "Box":
         shape = tuple(data["shape"])
-        low = np.array([float(v) for v in data["low"]]).reshape(shape)
-        high = np.array([float(v) for v in data["high"]]).reshape(shape)
+        low, high = (np.broadcast_to(np.array([float(v) for v in data[k]]), shape)
+                     if len(data[k]) == 1 else np.array([float(v) for v in data[k]]).reshape(shape)
+                     for k in ("low", "high"))
         return spaces.Box(low.astype(data["dtype"]), high.astype(data["dtype"]), shape,
                           dtype=np.dtype(data["dtype"]))
     if kind == "Discrete":

@@ -94,9 +94,7 @@ class BaseAgent:
         self.device = resolve_device(device)
         self.verbose = verbose
         self.tensorboard_log = tensorboard_log
-        torch.manual_seed(self.seed)
-        self._rng = torch.Generator().manual_seed(self.seed)
-        self._np_rng = np.random.default_rng(self.seed)
+        self.set_random_seed(self.seed)
         is_dict = isinstance(observation_space, spaces.Dict)
         self.obs_spaces = (dict(observation_space.spaces) if is_dict
                            else {BOX_KEY: observation_space})
@@ -440,6 +438,14 @@ class BaseAgent:
         if not batched:
             raw = {k: v[None] for k, v in raw.items()}
         return raw, bool(batched)
+
+    def set_random_seed(self, seed: int) -> None:
+        """Reseed torch, the latent draws and the batch order (as SB3's method does)."""
+        self.seed = int(seed)
+        torch.manual_seed(self.seed)
+        self._rng = torch.Generator().manual_seed(self.seed)
+        self._np_rng = np.random.default_rng(self.seed)
+        self._context = None
 
     def reset(self) -> None:
         """Forget the agent's own rollout context (histories and planned actions)."""

@@ -96,9 +96,9 @@ class EvalCallback(BaseCallback):
 
     def __init__(self, env_id: str, eval_freq: int, n_episodes: int = 10,
                  env_kwargs: dict | None = None, best_model_save_path: str | None = None,
-                 seed: int = 100000, verbose: int = 0) -> None:
+                 seed: int = 100000, n_envs: int = 10, verbose: int = 0) -> None:
         super().__init__()
-        self.env_id, self.env_kwargs = env_id, env_kwargs
+        self.env_id, self.env_kwargs, self.n_envs = env_id, env_kwargs, n_envs
         self.eval_freq, self.n_episodes, self.seed = eval_freq, n_episodes, seed
         self.best_model_save_path = best_model_save_path
         self.best_score = -float("inf")
@@ -113,7 +113,7 @@ class EvalCallback(BaseCallback):
         from imle_agents.evaluation import evaluate
 
         result = evaluate(self.agent, self.env_id, self.n_episodes, seed=self.seed,
-                          env_kwargs=self.env_kwargs, progress_bar=False)
+                          n_envs=self.n_envs, env_kwargs=self.env_kwargs, progress_bar=False)
         self.history.append((self.num_steps, result.score, result.success_rate))
         if self.verbose:
             print(f"step {self.num_steps}: score {result.score:.3f} "

@@ -12,6 +12,7 @@ import importlib
 #: env id -> "module:Class" of its expert.
 EXPERTS = {
     "imle/PushT-v0": "imle_gym.experts.pusht_expert:PushTExpert",
+    "imle/UR3BlockPush-v0": "imle_gym.experts.ur3_expert:UR3BlockPushExpert",
 }
 
 

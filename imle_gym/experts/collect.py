@@ -32,7 +32,7 @@ def run_episode(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None
     terminated = truncated = False
     while not (terminated or truncated):
         state = env.unwrapped.get_state()
-        action = np.asarray(expert.act(state), dtype=np.float32)
+        action = np.asarray(expert.act(env.unwrapped.expert_state()), dtype=np.float32)
         next_obs, reward, terminated, truncated, info = env.step(action)
         steps.append((obs_to_dict(obs, obs_type), action, reward, terminated, state))
         obs = next_obs

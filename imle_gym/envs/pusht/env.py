@@ -184,6 +184,14 @@ class PushTEnv(gym.Env):
         """The full simulator state row stored in demo files (``physics.STATE_FIELDS``)."""
         return self.sim.get_state()
 
+    def expert_state(self) -> np.ndarray:
+        """What the scripted expert reads: the full simulator state."""
+        return self.get_state()
+
+    def hold_action(self) -> np.ndarray:
+        """The action that keeps the disc where it is."""
+        return np.asarray(self.sim.agent_pos, dtype=np.float32)
+
     def _get_info(self) -> dict[str, Any]:
         coverage = self._coverage(self.sim.block_pose)
         return {"coverage": coverage, "is_success": coverage > SUCCESS_COVERAGE}

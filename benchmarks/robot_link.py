@@ -1,0 +1,159 @@
+"""Robot link load test on loopback: two 96x96 cameras through ``imle serve``.
+
+    imle bench robot-link [--quick]
+
+The server runs in its own process (``imle serve`` with this file's
+:class:`TwoCameraDriver`: two 96x96 RGB images and a 7-value joint state per
+observation, a 7-value action), the client is ``imle/RealRobot-v0``. Reported:
+
+- lockstep round trip (request, HMAC both ways, 55 KB of images back) p50 / p99;
+- real time at 10 Hz: step round trip (includes waiting for the next tick, so about
+  half a period on average), observation age when it reaches the client, tick jitter;
+- the highest real-time rate the link holds: rates are raised until the client gets
+  fewer than 95% of the ticks or the tick jitter p99 passes 20% of the period.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from common import machine, markdown_table, write_results
+from gymnasium import spaces
+
+from imle_gym.envs.real_robot import RealRobotEnv
+from imle_gym.real import RobotConnectionError, RobotDriver
+
+TOKEN = "benchmark-token-" + os.urandom(4).hex()
+
+
+class TwoCameraDriver(RobotDriver):
+    """A stand-in arm: two cameras and joint positions, no hardware."""
+
+    def __init__(self, control_hz: float = 10.0) -> None:
+        self.control_hz = float(control_hz)
+        image = spaces.Box(0, 255, (96, 96, 3), np.uint8)
+        self.observation_space = spaces.Dict({
+            "agentview_image": image, "wrist_image": image,
+            "joint_pos": spaces.Box(-np.pi, np.pi, (7,), np.float32)})
+        self.action_space = spaces.Box(-np.pi, np.pi, (7,), np.float32)
+        rng = np.random.default_rng(0)
+        self._frames = rng.integers(0, 255, (8, 2, 96, 96, 3), dtype=np.uint8)
+        self._joints = np.zeros(7, np.float32)
+        self._t = 0
+
+    def observe(self):
+        frames = self._frames[self._t % len(self._frames)]
+        obs = {"agentview_image": frames[0], "wrist_image": frames[1],
+               "joint_pos": self._joints.copy()}
+        return obs, {"timestamp": time.time()}
+
+    def act(self, action):
+        self._joints = np.asarray(action, np.float32)
+        self._t += 1
+
+    def home(self, seed=None):
+        self._joints[:] = 0
+
+    def hold(self):
+        pass
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(rate: float | None) -> tuple[subprocess.Popen, RealRobotEnv]:
+    port = free_port()
+    args = [sys.executable, "-m", "imle_agents.cli", "serve", "--bind", f"127.0.0.1:{port}",
+            "--driver", "robot_link:TwoCameraDriver", "--watchdog", "2",
+            "--driver-kwargs", json.dumps({"control_hz": rate or 10.0})]
+    if rate is None:
+        args.append("--lockstep")
+    env = {**os.environ, "IMLE_ROBOT_TOKEN": TOKEN,
+           "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent),
+                                          os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    for _ in range(100):
+        try:
+            return proc, RealRobotEnv(f"127.0.0.1:{port}", token=TOKEN, timeout_s=1.0)
+        except RobotConnectionError:
+            if proc.poll() is not None:
+                raise RuntimeError(proc.stderr.read().decode()) from None
+    raise RuntimeError("the server did not start")
+
+
+def run(rate: float | None, steps: int) -> dict:
+    proc, env = start_server(rate)
+    try:
+        env.reset()
+        action = np.zeros(7, np.float32)
+        for _ in range(5):
+            env.step(action)
+        rtt, age = [], []
+        start = time.perf_counter()
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            env.step(action)
+            rtt.append(time.perf_counter() - t0)
+            age.append(time.time() - env.observation_time)
+        wall = time.perf_counter() - start
+        status = env.status()
+        env.close()
+    finally:
+        proc.terminate()
+        proc.wait()
+    ms = 1000 * np.array(rtt)
+    return {"rate": rate, "steps_per_s": steps / wall, "rtt_ms_p50": float(np.median(ms)),
+            "rtt_ms_p99": float(np.percentile(ms, 99)),
+            "age_ms_p50": float(np.median(age) * 1000),
+            "age_ms_p99": float(np.percentile(age, 99) * 1000),
+            "jitter_ms_p99": status["jitter_ms_p99"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps per setting")
+    parser.add_argument("--out", default="results/bench")
+    args = parser.parse_args()
+    steps = 100 if args.quick else 600
+    lockstep = run(None, steps * 5)
+    at_10 = run(10.0, steps)
+    held, sweep = 10.0, []
+    for rate in (20, 50, 100, 200, 400, 800):
+        result = run(float(rate), max(steps, 2 * rate))
+        sweep.append(result)
+        ok = (result["steps_per_s"] >= 0.95 * rate
+              and result["jitter_ms_p99"] < 0.2 * 1000 / rate)
+        if not ok:
+            break
+        held = float(rate)
+    rows = [["lockstep (as fast as asked)", f"{lockstep['steps_per_s']:,.0f}",
+             f"{lockstep['rtt_ms_p50']:.2f} / {lockstep['rtt_ms_p99']:.2f}",
+             f"{lockstep['age_ms_p50']:.2f} / {lockstep['age_ms_p99']:.2f}", "-"]]
+    for r in [at_10, *sweep]:
+        rows.append([f"real time {r['rate']:g} Hz", f"{r['steps_per_s']:,.1f}",
+                     f"{r['rtt_ms_p50']:.2f} / {r['rtt_ms_p99']:.2f}",
+                     f"{r['age_ms_p50']:.2f} / {r['age_ms_p99']:.2f}",
+                     f"{r['jitter_ms_p99']:.2f}"])
+    table = markdown_table(["setting", "steps/s", "step round trip ms p50 / p99",
+                            "obs age ms p50 / p99", "tick jitter ms p99"], rows)
+    table += (f"\n\nHighest real-time rate held: {held:g} Hz. Two 96x96 RGB cameras + 7 "
+              f"joints per observation, loopback, server in its own process; {steps} steps "
+              f"per setting; {machine()['cpu']}, {machine()['date']}.")
+    write_results(Path(args.out), "robot_link", table,
+                  {"machine": machine(), "lockstep": lockstep, "real_time_10hz": at_10,
+                   "sweep": sweep, "highest_rate_held_hz": held})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""The policy machine's end of the robot link: requests with timeouts, never a hang."""
+
+from __future__ import annotations
+
+import secrets
+
+import zmq
+
+from imle_gym.real import protocol
+from imle_gym.real.server import PLAIN_ERROR
+
+
+class RobotConnectionError(ConnectionError):
+    """The robot server did not answer in time (not running, unreachable, or stalled)."""
+
+
+class RobotRefused(RuntimeError):
+    """The server answered with a refusal; ``code`` says which (busy, estop, auth, ...)."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(f"robot server refused ({code}): {message}")
+        self.code = code
+
+
+class RobotClient:
+    """Authenticated request/reply to an ``imle serve`` server.
+
+    Every request waits at most ``timeout_s``; on a timeout the socket is rebuilt, so a
+    late reply to an abandoned request can never be taken for the answer to a new one
+    (replies also carry the nonce of their request, which is checked).
+    """
+
+    def __init__(self, address: str, token: str | None = None, timeout_s: float = 5.0) -> None:
+        self.endpoint = protocol.parse_address(address)
+        self._token = protocol.resolve_token(token)
+        self.timeout_s = float(timeout_s)
+        self._ctx = zmq.Context()
+        self._sock: zmq.Socket | None = None
+        self._connect()
+
+    def _connect(self) -> None:
+        if self._sock is not None:
+            self._sock.close(0)
+        self._sock = self._ctx.socket(zmq.DEALER)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.connect(self.endpoint)
+
+    def request(self, kind: str, fields: dict | None = None,
+                arrays: dict | None = None) -> protocol.Message:
+        nonce = secrets.token_hex(16)
+        frames = protocol.encode(self._token, kind, fields, arrays, nonce=nonce)
+        self._sock.send_multipart(frames)
+        deadline_ms = int(self.timeout_s * 1000)
+        while True:
+            if not self._sock.poll(deadline_ms):
+                self._connect()
+                raise RobotConnectionError(
+                    f"no reply from the robot server at {self.endpoint} within "
+                    f"{self.timeout_s:g} s: is `imle serve` running there, and is the "
+                    "address right?")
+            reply = self._sock.recv_multipart()
+            if reply and reply[0] == PLAIN_ERROR:
+                code = "auth" if b"authentication" in reply[-1] else "malformed"
+                raise RobotRefused(code, reply[-1].decode(errors="replace"))
+            message = protocol.decode(self._token, reply)
+            if message.reply_to != nonce:
+                continue  # a late answer to an earlier request: not ours
+            if message.kind == "error":
+                raise RobotRefused(message.fields.get("code", "error"),
+                                   message.fields.get("message", ""))
+            return message
+
+    def close(self) -> None:
+        self._sock = None
+        self._ctx.destroy(linger=0)  # closes the socket too; never waits on unsent messages
+
+    def __del__(self) -> None:
+        ctx = getattr(self, "_ctx", None)
+        if ctx is not None and not ctx.closed:
+            ctx.destroy(linger=0)

@@ -1,0 +1,365 @@
+"""imle/RealRobot-v0 against a SimDriver server on loopback: API, safety, faults, recording."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+zmq = pytest.importorskip("zmq")
+
+import imle_gym  # noqa: E402
+from imle_gym.envs.real_robot import RealRobotEnv  # noqa: E402
+from imle_gym.real import (  # noqa: E402
+    RobotConnectionError,
+    RobotRefused,
+    RobotServer,
+    SafetyLimits,
+    SimDriver,
+    UnsafeAction,
+    protocol,  # noqa: E402
+)
+
+TOKEN = "test-token-0123"
+
+
+@pytest.fixture
+def serve():
+    """Start SimDriver servers in threads; stop them after the test."""
+    servers = []
+
+    def start(**kwargs):
+        kwargs.setdefault("lockstep", True)
+        driver = kwargs.pop("driver", None) or SimDriver("imle/PushT-v0")
+        server = RobotServer(driver, bind="127.0.0.1:0", token=TOKEN, **kwargs)
+        server.start_thread()
+        servers.append(server)
+        return server
+
+    yield start
+    for server in servers:
+        server.stop()
+
+
+def connect(server, **kwargs) -> RealRobotEnv:
+    return RealRobotEnv(server.endpoint, token=kwargs.pop("token", TOKEN), **kwargs)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- protocol --------------------------------------------------------------------------
+def test_messages_round_trip_and_refuse_tampering_and_replay():
+    token = b"k" * 16
+    image = np.arange(96 * 96 * 3, dtype=np.uint8).reshape(96, 96, 3)
+    frames = protocol.encode(token, "step", {"x": 1}, {"image": image, "a": np.ones(2)})
+    message = protocol.decode(token, frames)
+    assert message.kind == "step" and message.fields == {"x": 1}
+    np.testing.assert_array_equal(message.arrays["image"], image)
+    with pytest.raises(protocol.ProtocolError, match="authentication"):
+        protocol.decode(b"other-token-xx", frames)
+    altered = list(frames)
+    altered[1] = bytes(len(frames[1]))
+    with pytest.raises(protocol.ProtocolError, match="authentication"):
+        protocol.decode(token, altered)
+    cache = protocol.NonceCache()
+    cache.check(message.nonce)
+    with pytest.raises(protocol.ProtocolError, match="replayed"):
+        cache.check(message.nonce)
+    with pytest.raises(TypeError, match="dtype"):
+        protocol.encode(token, "step", arrays={"o": np.array([object()])})
+
+
+def test_a_token_is_required(monkeypatch):
+    monkeypatch.delenv(protocol.TOKEN_ENV, raising=False)
+    with pytest.raises(ValueError, match="IMLE_ROBOT_TOKEN"):
+        protocol.resolve_token(None)
+
+
+# -- the env ---------------------------------------------------------------------------
+def test_passes_gymnasium_and_sb3_env_checkers(serve):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    server = serve()
+    env = connect(server)
+    check_env(env)
+    sb3_check_env(env)
+    env.close()
+
+
+def test_registered_id_and_dict_observations(serve):
+    server = serve(driver=SimDriver("imle/PushT-v0", obs_type="pixels_agent_pos"))
+    env = imle_gym.make("imle/RealRobot-v0", address=server.endpoint, token=TOKEN)
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    assert env.unwrapped.observation_time is not None
+    env.close()
+
+
+def test_expert_through_the_proxy_matches_the_env_exactly(serve):
+    from imle_gym.experts import make_expert
+
+    server = serve()
+    proxy = connect(server)
+    direct = imle_gym.make("imle/PushT-v0")
+    expert = make_expert("imle/PushT-v0")
+    for seed in (100000, 100001):
+        rewards = []
+        for env in (direct, proxy):
+            obs, _ = env.reset(seed=seed)
+            expert.reset(seed=seed)
+            total, done = [], False
+            while not done:
+                action = np.asarray(expert.act(obs), np.float32)  # the action space dtype
+                obs, reward, terminated, truncated, _ = env.step(action)
+                total.append(reward)
+                done = terminated or truncated
+            rewards.append(total)
+        assert rewards[0] == rewards[1]
+    proxy.close()
+
+
+def test_trained_agent_scores_the_same_through_the_proxy(serve, pusht_demos):
+    from imle_agents import IMLEAgent
+    from imle_agents.evaluation import evaluate
+
+    server = serve()
+    agent = IMLEAgent("MlpPolicy", imle_gym.make("imle/PushT-v0"), seed=0, backbone="mlp",
+                      mlp_hidden=(64, 64), batch_size=32)
+    agent.learn(pusht_demos.subset(5), n_steps=20)
+    kwargs = {"address": server.endpoint, "token": TOKEN}
+    via_proxy = evaluate(agent, "imle/RealRobot-v0", n_episodes=2, n_envs=1, env_kwargs=kwargs,
+                         deterministic=True, progress_bar=False)
+    direct = evaluate(agent, "imle/PushT-v0", n_episodes=2, n_envs=1, env_kwargs={},
+                      deterministic=True, progress_bar=False)
+    np.testing.assert_array_equal(via_proxy.scores, direct.scores)
+
+
+def test_real_time_mode_paces_steps_and_measures_jitter(serve):
+    server = serve(lockstep=False)
+    env = connect(server)
+    env.reset(seed=0)
+    start = time.perf_counter()
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    assert time.perf_counter() - start > 0.3  # 10 Hz: about 0.5 s
+    status = env.unwrapped.status() if hasattr(env, "unwrapped") else env.status()
+    assert status["ticks"] >= 5 and status["steps"] >= 5
+    assert status["jitter_ms_p99"] < 100
+    env.close()
+
+
+# -- safety ----------------------------------------------------------------------------
+def test_safety_limits_clip_cap_and_refuse():
+    from gymnasium import spaces
+
+    limits = SafetyLimits(spaces.Box(0, 512, (2,), np.float32), max_relative_target=10)
+    np.testing.assert_allclose(limits.apply([600, -5], previous=None), [512, 0])
+    np.testing.assert_allclose(limits.apply([300, 100], previous=np.array([100, 95.0])),
+                               [110, 100])
+    for bad in ([np.nan, 1], [np.inf, 1], [1, 2, 3]):
+        with pytest.raises(UnsafeAction):
+            limits.apply(bad, previous=None)
+    assert limits.counters() == {"clipped": 1, "rate_limited": 1, "refused": 3}
+
+
+def test_server_refuses_nan_and_caps_jumps(serve):
+    server = serve(max_relative_target=5.0)
+    env = connect(server)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(RobotRefused, match="NaN") as err:
+        env.step(np.array([np.nan, 1.0], np.float32))
+    assert err.value.code == "bad_action"
+    obs, *_ = env.step(np.array([511.0, 511.0], np.float32))  # far away: capped
+    status = env.status()
+    assert status["safety"]["rate_limited"] == 1
+    env.close()
+
+
+def test_emergency_stop_latches_until_reset(serve):
+    server = serve()
+    env = connect(server)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.emergency_stop()
+    with pytest.raises(RobotRefused) as err:
+        env.step(env.action_space.sample())
+    assert err.value.code == "estop"
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+
+
+# -- faults ----------------------------------------------------------------------------
+def test_wrong_token_is_refused_and_the_server_stays_up(serve):
+    server = serve()
+    with pytest.raises(RobotRefused, match="authentication") as err:
+        connect(server, token="not-the-token")
+    assert err.value.code == "auth"
+    env = connect(server)
+    env.reset(seed=0)
+    env.close()
+
+
+def test_second_client_is_refused_until_the_first_leaves(serve):
+    server = serve()
+    first = connect(server)
+    with pytest.raises(RobotRefused) as err:
+        connect(server)
+    assert err.value.code == "busy"
+    first.close()
+    second = connect(server)
+    second.reset(seed=0)
+    second.close()
+
+
+def test_fuzzed_malformed_and_oversized_messages_leave_the_server_up(serve):
+    server = serve(max_message_bytes=2**20)
+    ctx = zmq.Context.instance()
+    rng = np.random.default_rng(0)
+    token = TOKEN.encode()
+    good = protocol.encode(token, "status")
+    cases = [[rng.bytes(int(rng.integers(0, 200))) for _ in range(int(rng.integers(1, 5)))]
+             for _ in range(150)]
+    cases += [[good[0]], good[:1] + [b"\x00" * 32],  # no tag; a wrong tag
+              protocol.encode(token, "status")[:1] + good[1:],  # another message's tag
+              good]  # a replay of a message the server sees below
+    header = b'{"v": 1, "kind": "step", "nonce": "n1", "time": 0, "fields": {}, ' \
+             b'"arrays": [{"name": "a", "dtype": "object", "shape": [1000000000]}]}'
+    forged = [header, b"x"]
+    cases.append(forged + [protocol._tag(token, forged)])  # authentic but lying header
+    sock = ctx.socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(server.endpoint)
+    sock.send_multipart(good)
+    assert sock.poll(2000)
+    sock.recv_multipart()
+    for frames in cases:
+        sock.send_multipart(frames)
+    big = ctx.socket(zmq.DEALER)
+    big.setsockopt(zmq.LINGER, 0)
+    big.connect(server.endpoint)
+    big.send_multipart(protocol.encode(token, "step", arrays={"a": np.zeros(2**19)}))
+    time.sleep(0.5)
+    refusals = 0
+    while sock.poll(200):
+        reply = sock.recv_multipart()
+        refusals += reply[0] == b"IMLE-ERROR"
+    assert refusals >= 100  # every multi-frame garbage message was answered with a refusal
+    assert not big.poll(300)  # the oversized one was dropped by the transport
+    sock.close()
+    big.close()
+    env = connect(server)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+
+
+def _serve_subprocess(port: int, *extra: str) -> subprocess.Popen:
+    env = {**os.environ, protocol.TOKEN_ENV: TOKEN}
+    proc = subprocess.Popen([sys.executable, "-m", "imle_agents.cli", "serve", "--bind",
+                             f"127.0.0.1:{port}", *extra], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        try:
+            env = RealRobotEnv(f"127.0.0.1:{port}", token=TOKEN, timeout_s=1.0)
+            env.close()
+            return proc
+        except RobotConnectionError:
+            if proc.poll() is not None:
+                raise RuntimeError(proc.stdout.read()) from None
+    raise RuntimeError("imle serve did not come up")
+
+
+def test_server_killed_mid_episode_raises_a_clear_error_quickly():
+    port = free_port()
+    proc = _serve_subprocess(port, "--lockstep")
+    try:
+        env = RealRobotEnv(f"127.0.0.1:{port}", token=TOKEN, timeout_s=1.0)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        start = time.perf_counter()
+        with pytest.raises(RobotConnectionError, match="imle serve"):
+            env.step(env.action_space.sample())
+        assert time.perf_counter() - start < 3
+        env.close()
+    finally:
+        proc.kill()
+
+
+def test_client_killed_mid_episode_trips_the_watchdog(serve):
+    server = serve(lockstep=False, watchdog_s=0.3, lease_s=1.0)
+    code = (f"from imle_gym.envs.real_robot import RealRobotEnv\n"
+            f"env = RealRobotEnv({server.endpoint!r}, token={TOKEN!r})\n"
+            "env.reset(seed=0)\n"
+            "for _ in range(3): env.step(env.action_space.sample())\n"
+            "print('stepping', flush=True)\n"
+            "while True: env.step(env.action_space.sample())\n")
+    client = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert client.stdout.readline().strip() == "stepping"
+    client.send_signal(signal.SIGKILL)
+    client.wait()
+    killed = time.time()
+    while server.stats.watchdog_trips == 0 and time.time() - killed < 2:
+        time.sleep(0.02)
+    assert server.stats.watchdog_trips == 1
+    assert time.time() - killed < 0.3 + 0.3  # within the timeout (plus a tick)
+    assert server.driver.held
+    time.sleep(1.1)  # the lease runs out: a new client may take control
+    env = connect(server)
+    env.reset(seed=0)
+    env.close()
+
+
+# -- recording -------------------------------------------------------------------------
+def test_record_expert_demos_through_the_proxy(serve, tmp_path):
+    from imle_gym import demos
+    from imle_gym.demos.store import DemoWriter
+    from imle_gym.real.record import ExpertTeleop, record
+
+    server = serve()
+    env = connect(server)
+    info = env.server_info
+    writer = DemoWriter(tmp_path / "rec.hdf5", info["env_id"], info["env_kwargs"])
+    answers = iter([False, True, True])  # discard the first attempt
+    summaries = record(env, ExpertTeleop("imle/PushT-v0"), writer, n_episodes=2,
+                       keep=lambda i, s: next(answers), seed=100, obs_type=info["obs_key"])
+    writer.close()
+    env.close()
+    assert [s["kept"] for s in summaries] == [False, True, True]
+    data = demos.load(tmp_path / "rec.hdf5")
+    assert len(data) == 2 and data.env_id == "imle/PushT-v0"
+    assert data.episodes[0].obs["state"].shape[1] == 5
+    assert all(e.attrs["success"] for e in data.episodes)
+
+
+def test_interrupted_recording_keeps_finished_episodes(serve, tmp_path):
+    from imle_gym import demos
+    from imle_gym.demos.store import DemoWriter
+    from imle_gym.real.record import ExpertTeleop, record
+
+    server = serve()
+    env = connect(server)
+    writer = DemoWriter(tmp_path / "rec.hdf5", "imle/PushT-v0")
+
+    def keep(attempt, summary):
+        if attempt == 1:
+            raise KeyboardInterrupt
+        return True
+
+    with pytest.raises(KeyboardInterrupt):
+        record(env, ExpertTeleop("imle/PushT-v0"), writer, 3, keep, seed=0, obs_type="state")
+    writer.abort()
+    env.close()
+    assert len(demos.load(writer.partial)) == 1
