@@ -29,7 +29,7 @@ from common import machine, markdown_table, write_results
 
 import imle_gym
 from imle_agents import AGENTS
-from imle_agents.report import CPU_PRESET
+from imle_agents.report import cpu_preset
 from imle_gym.envs.pusht.physics import T_CENTER_OF_GRAVITY, pose_to_world
 from imle_gym.experts.pusht_expert import PushTExpert
 
@@ -104,16 +104,10 @@ def get_agent(method: str, checkpoints: dict[str, str], steps: int, seed: int):
     if kind in checkpoints:
         return cls.load(checkpoints[kind], device="cpu"), 0.0
     env = imle_gym.make("imle/PushT-v0")
-    agent = cls("MlpPolicy", env, seed=seed, device="cpu", **CPU_PRESET_FOR[kind], **extra)
+    agent = cls("MlpPolicy", env, seed=seed, device="cpu", **cpu_preset(cls), **extra)
     start = time.perf_counter()
     agent.learn(str(SHIPPED), n_steps=steps, progress_bar=True)
     return agent, (time.perf_counter() - start) / 60
-
-
-#: The main job's preset; ``candidate_autocast`` only exists for IMLE.
-CPU_PRESET_FOR = {kind: {k: v for k, v in CPU_PRESET.items()
-                         if kind == "imle" or k != "candidate_autocast"}
-                  for kind in ("imle", "diffusion", "flow")}
 
 
 def main() -> None:

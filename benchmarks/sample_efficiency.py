@@ -27,7 +27,7 @@ from common import machine, markdown_table, write_results
 import imle_gym
 from imle_agents import AGENTS
 from imle_agents.common.callbacks import EvalCallback
-from imle_agents.report import CPU_PRESET
+from imle_agents.report import cpu_preset
 from imle_gym import demos as demo_store
 
 SHIPPED = Path(__file__).resolve().parents[1] / "datasets/pusht/pusht_expert_200.hdf5"
@@ -38,15 +38,10 @@ FULL = {"sizes": list(range(20, 201, 20)), "seeds": [0, 1, 2], "steps": 20000,
         "eval_every": 2000, "episodes": 50}
 
 
-def preset_for(kind: str) -> dict:
-    """The main job's CPU preset; bf16 candidates exist for IMLE only."""
-    return {k: v for k, v in CPU_PRESET.items() if kind == "imle" or k != "candidate_autocast"}
-
-
 def train_and_score(kind: str, demos, seed: int, steps: int, eval_every: int,
                     episodes: int) -> list[tuple[int, float, float]]:
     env = imle_gym.make(demos.env_id, **demos.env_kwargs)
-    agent = AGENTS[kind]("MlpPolicy", env, seed=seed, device="cpu", **preset_for(kind))
+    agent = AGENTS[kind]("MlpPolicy", env, seed=seed, device="cpu", **cpu_preset(AGENTS[kind]))
     scores = EvalCallback(demos.env_id, eval_every, episodes, env_kwargs=demos.env_kwargs,
                           n_envs=episodes)
     agent.learn(demos, n_steps=steps, callback=scores, progress_bar=True)

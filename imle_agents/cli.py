@@ -96,7 +96,7 @@ def _agent_class(name: str):
 
 def cmd_train(args: argparse.Namespace) -> None:
     import imle_gym
-    from imle_agents.report import CPU_PRESET, plot_training
+    from imle_agents.report import cpu_preset, plot_training
     from imle_gym import demos as demo_store
 
     cls = _agent_class(args.agent)
@@ -111,10 +111,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     if args.resume:
         agent = cls.load(args.resume)
     else:
-        from dataclasses import fields
-
-        known = {f.name for f in fields(cls.config_class)}
-        preset = {k: v for k, v in CPU_PRESET.items() if k in known} if args.preset == "cpu" else {}
+        preset = cpu_preset(cls) if args.preset == "cpu" else {}
         config = {**preset, **_parse_kwargs(args.config)}
         env = imle_gym.make(env_id, **ds.env_kwargs)
         policy = args.policy or _default_policy(env.observation_space)
@@ -201,37 +198,38 @@ def cmd_record(args: argparse.Namespace) -> None:
     from imle_gym.envs.real_robot import RealRobotEnv
     from imle_gym.real.record import ExpertTeleop, MouseTeleop, record
 
+    if Path(args.out).exists() and not args.overwrite:
+        raise FileExistsError(f"{args.out} exists; pass --overwrite to replace it")
     env = RealRobotEnv(args.robot, token=args.token, render_mode="rgb_array")
-    info = env.server_info
-    if args.teleop == "expert":
-        if not info.get("env_id"):
-            raise ValueError("--teleop expert needs a sim driver (the server names no env)")
-        teleop = ExpertTeleop(info["env_id"])
-    else:
-        teleop = MouseTeleop(env)
-    env_id = info.get("env_id") or "imle/RealRobot-v0"
-    env_kwargs = info.get("env_kwargs") if info.get("env_id") else {"address": args.robot}
-
-    def keep(attempt: int, summary: dict) -> bool:
-        text = (f"episode {attempt}: {summary['steps']} steps, max reward "
-                f"{summary['max_reward']:.2f}, success {summary['success']}")
-        if args.yes:
-            print(text + ": kept")
-            return True
-        return input(text + ". Keep it? [y/N] ").strip().lower().startswith("y")
-
-    writer = DemoWriter(args.out, env_id, env_kwargs, overwrite=args.overwrite,
-                        attrs={"recorded_with": "imle record", "teleop": args.teleop})
     try:
-        summaries = record(env, teleop, writer, args.n, keep, seed=args.seed,
-                           obs_type=info.get("obs_key", "obs"))
-    except KeyboardInterrupt:
-        writer.abort()
-        print(f"\ninterrupted: kept episodes are in {writer.partial}; it loads as it is")
+        info = env.server_info
+        if args.teleop == "expert" and not info.get("env_id"):
+            raise ValueError("--teleop expert needs a sim driver (the server names no env)")
+        teleop = ExpertTeleop(info["env_id"]) if args.teleop == "expert" else MouseTeleop(env)
+        # A sim's demos name the sim, so they train and evaluate without the server.
+        env_id = info.get("env_id") or "imle/RealRobot-v0"
+        env_kwargs = info.get("env_kwargs") if info.get("env_id") else {"address": args.robot}
+
+        def keep(attempt: int, summary: dict) -> bool:
+            text = (f"episode {attempt}: {summary['steps']} steps, max reward "
+                    f"{summary['max_reward']:.2f}, success {summary['success']}")
+            if args.yes:
+                print(text + ": kept")
+                return True
+            return input(text + ". Keep it? [y/N] ").strip().lower().startswith("y")
+
+        writer = DemoWriter(args.out, env_id, env_kwargs, overwrite=args.overwrite,
+                            attrs={"recorded_with": "imle record", "teleop": args.teleop})
+        try:
+            summaries = record(env, teleop, writer, args.n, keep, seed=args.seed,
+                               obs_type=info.get("obs_key", "obs"))
+        except KeyboardInterrupt:
+            writer.abort()
+            print(f"\ninterrupted: kept episodes are in {writer.partial}; it loads as it is")
+            raise SystemExit(130) from None
+        writer.close()
+    finally:
         env.close()
-        raise SystemExit(130) from None
-    writer.close()
-    env.close()
     kept = sum(s["kept"] for s in summaries)
     print(f"kept {kept} of {len(summaries)} episodes -> {args.out}")
 

@@ -24,6 +24,7 @@ class EvalResult:
     lengths: np.ndarray  # steps per episode
     seeds: list[int]
     frames: list[list[np.ndarray]] = field(default_factory=list)  # per recorded episode
+    returns: np.ndarray | None = None  # sum of rewards per episode (sparse-reward tasks)
 
     @property
     def score(self) -> float:
@@ -37,7 +38,9 @@ class EvalResult:
         return {"score": self.score, "success_rate": self.success_rate,
                 "n_episodes": len(self.scores), "first_seed": self.seeds[0],
                 "scores": self.scores.round(4).tolist(),
-                "mean_length": float(np.mean(self.lengths))}
+                "mean_length": float(np.mean(self.lengths)),
+                **({} if self.returns is None else
+                   {"mean_return": float(np.mean(self.returns))})}
 
 
 def evaluate(
@@ -65,7 +68,7 @@ def evaluate(
     n_envs = max(1, min(n_envs, n_episodes))
     envs = gym.vector.SyncVectorEnv([lambda: imle_gym.make(env_id, **kwargs)] * n_envs)
     max_steps = envs.envs[0].spec.max_episode_steps or 1000
-    scores, successes, lengths, frames = [], [], [], []
+    scores, successes, lengths, frames, returns = [], [], [], [], []
     bar = tqdm(total=n_episodes, desc=f"eval {env_id}", unit="ep", disable=not progress_bar)
     try:
         for first in range(0, n_episodes, n_envs):
@@ -74,6 +77,7 @@ def evaluate(
             obs, _ = envs.reset(seed=seeds)
             state = None
             best = np.zeros(n_envs)
+            total = np.zeros(n_envs)
             success = np.zeros(n_envs, dtype=bool)
             length = np.zeros(n_envs, dtype=int)
             running = np.ones(n_envs, dtype=bool)
@@ -87,6 +91,7 @@ def evaluate(
                 start[:] = False
                 obs, rewards, terminated, truncated, infos = envs.step(actions)
                 best = np.where(running, np.maximum(best, rewards), best)
+                total += np.where(running, rewards, 0.0)
                 if "is_success" in infos:
                     success |= running & np.asarray(infos["is_success"], dtype=bool)
                 length += running
@@ -97,6 +102,7 @@ def evaluate(
                 if not running.any():
                     break
             scores += best[:count].tolist()
+            returns += total[:count].tolist()
             successes += success[:count].tolist()
             lengths += length[:count].tolist()
             frames += [clips[i] for i in record]
@@ -105,4 +111,4 @@ def evaluate(
         bar.close()
         envs.close()
     return EvalResult(np.array(scores), np.array(successes), np.array(lengths),
-                      [seed + i for i in range(n_episodes)], frames)
+                      [seed + i for i in range(n_episodes)], frames, np.array(returns))

@@ -21,6 +21,15 @@ CPU_PRESET = {"down_dims": (64, 128, 256), "learning_rate": 3e-4, "warmup_steps"
               "candidate_autocast": True}
 
 
+def cpu_preset(agent_class) -> dict:
+    """:data:`CPU_PRESET` restricted to the keys ``agent_class``'s config has (the
+    baselines have no ``candidate_autocast``)."""
+    from dataclasses import fields
+
+    known = {f.name for f in fields(agent_class.config_class)}
+    return {k: v for k, v in CPU_PRESET.items() if k in known}
+
+
 def write_video(path: Path, clips: list[list[np.ndarray]], fps: int = 10) -> Path:
     """Tile up to four episodes side by side into one mp4 (short ones hold their end)."""
     clips = clips[:4]

@@ -98,7 +98,8 @@ class RobotServer:
         self._last_heard = 0.0
         self._last_command = 0.0
         self._previous: np.ndarray | None = None
-        self._target: np.ndarray | None = None
+        self._target: np.ndarray | None = None  # newest command (real-time mode)
+        self._moving = False  # commanded since the last hold: the watchdog guards this
         self._pending: list[tuple[bytes, str]] = []  # step replies due after the next tick
         self.estopped = False
         self.episode_over = True
@@ -164,19 +165,18 @@ class RobotServer:
 
     def _watchdog(self) -> None:
         now = time.time()
-        if self.controller is None:
-            return
-        if self._target is not None and now - self._last_command > self.watchdog_s:
+        if self._moving and now - self._last_command > self.watchdog_s:
             log.warning("watchdog: no command for %.2f s, holding the robot",
                         now - self._last_command)
             self.stats.watchdog_trips += 1
             self._target = None
             self._safe_hold()
-        if now - self._last_heard > self.lease_s:
+        if self.controller is not None and now - self._last_heard > self.lease_s:
             log.info("controller silent for %.1f s: control released", now - self._last_heard)
             self.controller = None
 
     def _safe_hold(self) -> None:
+        self._moving = False
         try:
             self.driver.hold()
         except Exception:  # noqa: BLE001 - holding must never take the server down
@@ -229,7 +229,7 @@ class RobotServer:
             self._reply(identity, nonce, "status", {
                 **self.stats.as_dict(), "safety": self.safety.counters(),
                 "estopped": self.estopped, "controlled": self.controller is not None,
-                "held": self._target is None})
+                "held": not self._moving})
             return
         if kind == "estop":  # any authenticated client may stop the robot
             self.estopped = True
@@ -284,6 +284,7 @@ class RobotServer:
             raise Refusal("bad_action", str(err)) from err
         self._previous = action
         self._last_command = time.time()
+        self._moving = True
         if self.lockstep:
             self.driver.act(action)
             self.stats.steps += 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import atexit
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,16 @@ MIN_BLOCK_GAP = 0.09
 #: Home joint angles (elbow up, pusher down) from which IK starts at every reset.
 HOME_Q = np.array([-0.384, 0.331, 2.249, -1.009, -1.571, 0.094])
 DOWN = np.array([0.0, 0.0, -1.0])
+
+_RENDERING: weakref.WeakSet = weakref.WeakSet()
+
+
+def _close_renderers() -> None:
+    """Free GL contexts at exit before MuJoCo's own hook terminates the EGL display
+    (exit hooks run last-registered first, so this is registered after the first
+    renderer, which registers MuJoCo's)."""
+    for env in list(_RENDERING):
+        env.close()
 
 
 class UR3BlockPushEnv(gym.Env):
@@ -224,6 +236,10 @@ class UR3BlockPushEnv(gym.Env):
         if size not in self._renderers:
             try:
                 self._renderers[size] = mujoco.Renderer(self.model, size, size)
+                if not _RENDERING:
+                    atexit.unregister(_close_renderers)
+                    atexit.register(_close_renderers)
+                _RENDERING.add(self)
             except mujoco.FatalError as err:
                 raise RuntimeError(
                     f"MuJoCo cannot render ({err}). Headless machines need MUJOCO_GL=egl "
