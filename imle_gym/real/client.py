@@ -59,8 +59,8 @@ class RobotClient:
                     f"{self.timeout_s:g} s: is `imle serve` running there, and is the "
                     "address right?")
             reply = self._sock.recv_multipart()
-            if reply and reply[0] == PLAIN_ERROR:
-                code = "auth" if b"authentication" in reply[-1] else "malformed"
+            if reply and reply[0] == PLAIN_ERROR:  # unauthenticated: only ever an error
+                code = reply[1].decode(errors="replace") if len(reply) == 3 else "malformed"
                 raise RobotRefused(code, reply[-1].decode(errors="replace"))
             message = protocol.decode(self._token, reply)
             if message.reply_to != nonce:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,6 +32,7 @@ from imle_gym.spaces_json import space_to_dict
 log = logging.getLogger("imle_gym.real")
 
 PLAIN_ERROR = b"IMLE-ERROR"  # first frame of an unauthenticated refusal
+MAX_MESSAGES_PER_TICK = 64
 
 
 @dataclass
@@ -40,16 +42,17 @@ class ServerStats:
     refused: dict[str, int] = field(default_factory=dict)
     watchdog_trips: int = 0
     estops: int = 0
-    tick_lateness: list[float] = field(default_factory=list)  # seconds, real-time mode
+    ticks: int = 0
+    tick_lateness: deque = field(default_factory=lambda: deque(maxlen=10_000))  # seconds
 
     def refuse(self, code: str) -> None:
         self.refused[code] = self.refused.get(code, 0) + 1
 
     def as_dict(self) -> dict:
-        late = np.abs(np.array(self.tick_lateness[-1000:] or [0.0])) * 1000
+        late = np.abs(np.array(self.tick_lateness or [0.0])) * 1000
         return {"messages": self.messages, "steps": self.steps, "refused": dict(self.refused),
                 "watchdog_trips": self.watchdog_trips, "estops": self.estops,
-                "ticks": len(self.tick_lateness),
+                "ticks": self.ticks,
                 "jitter_ms_p50": float(np.percentile(late, 50)),
                 "jitter_ms_p99": float(np.percentile(late, 99))}
 
@@ -118,11 +121,14 @@ class RobotServer:
             while not self._stop.is_set():
                 wait = 0.05 if self.lockstep else max(0.0, next_tick - time.perf_counter())
                 if poller.poll(int(wait * 1000)):
-                    while self._sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                    for _ in range(MAX_MESSAGES_PER_TICK):  # a flood cannot starve the loop
+                        if not self._sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                            break
                         self._handle(self._sock.recv_multipart(copy=True))
                 self._watchdog()
                 if not self.lockstep and time.perf_counter() >= next_tick:
                     self.stats.tick_lateness.append(time.perf_counter() - next_tick)
+                    self.stats.ticks += 1
                     try:
                         self._tick()
                     except Exception:  # noqa: BLE001 - a driver fault holds, the loop goes on
@@ -193,10 +199,13 @@ class RobotServer:
             message = protocol.decode(self._token, body)
             self._nonces.check(message.nonce)
         except protocol.ProtocolError as err:
-            code = "auth" if "authentication" in str(err) else "malformed"
+            text = str(err)
+            code = ("auth" if "authentication" in text else
+                    "version" if "protocol version" in text else "malformed")
             self.stats.refuse(code)
             log.warning("refused a message: %s", err)
-            self._sock.send_multipart([identity, PLAIN_ERROR, str(err).encode()[:500]])
+            self._sock.send_multipart([identity, PLAIN_ERROR, code.encode(),
+                                       text.encode()[:500]])
             return
         try:
             self._dispatch(identity, message)

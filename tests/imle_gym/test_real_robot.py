@@ -209,6 +209,24 @@ def test_wrong_token_is_refused_and_the_server_stays_up(serve):
     env.close()
 
 
+def test_another_protocol_version_is_refused_by_name(serve):
+    import json
+
+    server = serve()
+    token = TOKEN.encode()
+    header = json.loads(protocol.encode(token, "hello")[0])
+    header["v"] = protocol.PROTOCOL_VERSION + 1
+    body = [json.dumps(header).encode()]
+    sock = zmq.Context.instance().socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(server.endpoint)
+    sock.send_multipart(body + [protocol._tag(token, body)])
+    assert sock.poll(2000)
+    marker, code, text = sock.recv_multipart()
+    sock.close()
+    assert code == b"version" and b"install the same imle-policy" in text
+
+
 def test_second_client_is_refused_until_the_first_leaves(serve):
     server = serve()
     first = connect(server)
