@@ -30,7 +30,10 @@ def main() -> None:
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     env = imle_gym.make(args.env)
-    names = [w.name for w in mujoco.mjtWarning][: len(env.unwrapped.data.warning)]
+    names = [f"warning {i}" for i in range(len(env.unwrapped.data.warning))]
+    for name in dir(mujoco.mjtWarning):
+        if name.startswith("mjWARN_"):
+            names[int(getattr(mujoco.mjtWarning, name))] = name
     totals = np.zeros(len(names), dtype=int)
     bad_episodes, non_finite, steps = 0, 0, 0
     start = time.perf_counter()
