@@ -29,6 +29,19 @@ class Episode:
     def __len__(self) -> int:
         return int(len(self.actions))
 
+    @classmethod
+    def from_steps(cls, obs: list[dict[str, np.ndarray]], actions: list, rewards: list,
+                   dones: list, states: list | None = None,
+                   attrs: dict[str, Any] | None = None) -> Episode:
+        """Stack per-step records (one obs dict per step) into an episode."""
+        return cls(
+            actions=np.stack([np.asarray(a, np.float32) for a in actions]),
+            obs={k: np.stack([o[k] for o in obs]) for k in obs[0]},
+            rewards=np.array(rewards, dtype=np.float32),
+            dones=np.array(dones, dtype=np.uint8),
+            states=None if states is None else np.stack(states),
+            attrs=dict(attrs or {}))
+
     @property
     def success(self) -> bool | None:
         """Whether the episode reached the task's success, where it was recorded."""

@@ -37,17 +37,12 @@ def run_episode(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None
         steps.append((obs_to_dict(obs, obs_type), action, reward, terminated, state))
         obs = next_obs
     env.close()
-    keys = steps[0][0].keys()
-    return Episode(
-        actions=np.stack([s[1] for s in steps]),
-        obs={k: np.stack([s[0][k] for s in steps]) for k in keys},
-        rewards=np.array([s[2] for s in steps], dtype=np.float32),
-        dones=np.array([s[3] for s in steps], dtype=np.uint8),
-        states=np.stack([s[4] for s in steps]),
+    obs_rows, actions, rewards, dones, states = zip(*steps)
+    return Episode.from_steps(
+        list(obs_rows), actions, rewards, dones, list(states),
         attrs={"seed": int(seed), "expert": type(expert).__name__,
                "strategy": expert.strategy, "success": bool(info.get("is_success", False)),
-               "max_reward": float(max(s[2] for s in steps))},
-    )
+               "max_reward": float(max(rewards))})
 
 
 def _job(args) -> Episode:

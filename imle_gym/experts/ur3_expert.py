@@ -9,7 +9,7 @@ Per block, a closed-loop pushing controller on the observed positions:
 3. **Push.** Move along the block-to-goal direction at a fixed speed, steering the tip
    back onto the line behind the block's centre as the block drifts, and re-approach if
    it slips too far sideways.
-4. **Leave.** When the block is on its goal, back off along the push line, then turn to
+4. **Leave.** When the block is on its goal, back off toward the robot (-y), then turn to
    the next block.
 
 Every move is limited to ``speed`` metres per step, so the commanded path is smooth.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import secrets
+import time
 
 import zmq
 
@@ -50,9 +51,10 @@ class RobotClient:
         nonce = secrets.token_hex(16)
         frames = protocol.encode(self._token, kind, fields, arrays, nonce=nonce)
         self._sock.send_multipart(frames)
-        deadline_ms = int(self.timeout_s * 1000)
+        deadline = time.monotonic() + self.timeout_s  # stale replies do not extend it
         while True:
-            if not self._sock.poll(deadline_ms):
+            left_ms = max(0, int((deadline - time.monotonic()) * 1000))
+            if not self._sock.poll(left_ms):
                 self._connect()
                 raise RobotConnectionError(
                     f"no reply from the robot server at {self.endpoint} within "

@@ -118,11 +118,9 @@ def record(env: gym.Env, teleop: TeleopSource, writer: DemoWriter, n_episodes: i
                    "max_reward": float(max((r[2] for r in rows), default=0.0)),
                    "success": bool(info.get("is_success", False)), "kept": False}
         if rows and keep(attempt, summary):
-            writer.add(Episode(
-                actions=np.stack([r[1] for r in rows]),
-                obs={k: np.stack([r[0][k] for r in rows]) for k in rows[0][0]},
-                rewards=np.array([r[2] for r in rows], dtype=np.float32),
-                dones=np.array([r[3] for r in rows], dtype=np.uint8),
+            obs_rows, actions, rewards, dones = zip(*rows)
+            writer.add(Episode.from_steps(
+                list(obs_rows), actions, rewards, dones,
                 attrs={"teleop": type(teleop).__name__, "success": summary["success"],
                        "max_reward": summary["max_reward"],
                        **({"seed": episode_seed} if episode_seed is not None else {})}))

@@ -133,7 +133,7 @@ class RobotServer:
                         self._tick()
                     except Exception:  # noqa: BLE001 - a driver fault holds, the loop goes on
                         log.exception("control tick failed; holding the robot")
-                        self._target, self._pending = None, []
+                        self._pending = []
                         self._safe_hold()
                     next_tick += period
                     if time.perf_counter() > next_tick + period:  # fell behind: skip ahead
@@ -175,14 +175,14 @@ class RobotServer:
             log.warning("watchdog: no command for %.2f s, holding the robot",
                         now - self._last_command)
             self.stats.watchdog_trips += 1
-            self._target = None
             self._safe_hold()
         if self.controller is not None and now - self._last_heard > self.lease_s:
             log.info("controller silent for %.1f s: control released", now - self._last_heard)
             self.controller = None
 
     def _safe_hold(self) -> None:
-        self._moving = False
+        """Stop commanding and tell the driver to hold (never raises)."""
+        self._target, self._moving = None, False
         try:
             self.driver.hold()
         except Exception:  # noqa: BLE001 - holding must never take the server down
@@ -243,7 +243,6 @@ class RobotServer:
         if kind == "estop":  # any authenticated client may stop the robot
             self.estopped = True
             self.stats.estops += 1
-            self._target = None
             self._safe_hold()
             log.warning("emergency stop: latched until a reset")
             self._reply(identity, nonce, "ok", {"estopped": True})
@@ -274,7 +273,6 @@ class RobotServer:
                         {"frame": frame} if frame is not None else {})
         elif kind == "bye":
             self.controller = None
-            self._target = None
             self._safe_hold()
             self._reply(identity, nonce, "ok", {})
         else:

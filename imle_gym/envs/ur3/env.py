@@ -158,13 +158,14 @@ class UR3BlockPushEnv(gym.Env):
         self.data.ctrl[:] = self._q_target
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         reward = 0.0
+        near_goal = self._goal_distances() < GOAL_RADIUS  # (block, goal)
         for goal in np.flatnonzero(~self.goals_reached):
-            near = self._goal_distances()[:, goal] < GOAL_RADIUS
+            near = near_goal[:, goal]
             if near.any():
                 self.goals_reached[goal] = True
                 self.order.append(int(np.flatnonzero(near)[0]))
                 reward += 1.0
-        info = self._get_info()
+        info = self._get_info(near_goal)
         return self._get_obs(), reward, bool(info["is_success"]), False, info
 
     def render(self):
@@ -216,10 +217,9 @@ class UR3BlockPushEnv(gym.Env):
         """(block, goal) distances in the table plane."""
         return np.linalg.norm(self.block_xy()[:, None] - GOALS[None], axis=-1)
 
-    def _get_info(self) -> dict[str, Any]:
-        d = self._goal_distances()
-        covered = bool((d[0, 0] < GOAL_RADIUS and d[1, 1] < GOAL_RADIUS)
-                       or (d[0, 1] < GOAL_RADIUS and d[1, 0] < GOAL_RADIUS))
+    def _get_info(self, near_goal: np.ndarray | None = None) -> dict[str, Any]:
+        near = self._goal_distances() < GOAL_RADIUS if near_goal is None else near_goal
+        covered = bool((near[0, 0] and near[1, 1]) or (near[0, 1] and near[1, 0]))
         return {"is_success": covered, "goals_reached": self.goals_reached.copy(),
                 "order": list(self.order)}
 
