@@ -100,6 +100,9 @@ class DiffusionAgent(BaseAgent):
                 x = mean
         return x
 
+    def _noise_kwargs(self, generator, n):
+        return {} if generator is None else {"generators": [generator] * n}
+
     def _plan(self, cond: torch.Tensor, envs: list[EnvContext]) -> torch.Tensor:
         generators = [env.generator for env in envs]
         z = torch.cat([torch.randn((1, *self.chunk_shape), generator=g) for g in generators])

@@ -16,21 +16,27 @@ import gymnasium as gym
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (read at its import)
 
+from imle_gym.envs.robomimic.tasks import TASKS as ROBOMIMIC_TASKS  # noqa: E402
+
 __version__ = "0.1.0"
 
-#: Every environment of the pack: id -> (entry point, max_episode_steps, extra to install).
-ENVS: dict[str, tuple[str, int | None, str]] = {
-    "imle/PushT-v0": ("imle_gym.envs.pusht:PushTEnv", 300, "pusht"),
-    "imle/UR3BlockPush-v0": ("imle_gym.envs.ur3:UR3BlockPushEnv", 350, "mujoco"),
+#: Every environment of the pack: id -> (entry point, max_episode_steps, extra to install,
+#: keyword arguments the id fixes).
+ENVS: dict[str, tuple[str, int | None, str, dict]] = {
+    "imle/PushT-v0": ("imle_gym.envs.pusht:PushTEnv", 300, "pusht", {}),
+    "imle/UR3BlockPush-v0": ("imle_gym.envs.ur3:UR3BlockPushEnv", 350, "mujoco", {}),
     # The server says the episode length; the env truncates itself.
-    "imle/RealRobot-v0": ("imle_gym.envs.real_robot:RealRobotEnv", None, "real"),
+    "imle/RealRobot-v0": ("imle_gym.envs.real_robot:RealRobotEnv", None, "real", {}),
+    **{task.env_id: ("imle_gym.envs.robomimic.env:RobomimicEnv", task.horizon, "robomimic",
+                     {"task": task.robosuite_name}) for task in ROBOMIMIC_TASKS.values()},
 }
 
 
 def _register_all() -> None:
-    for env_id, (entry_point, max_steps, _extra) in ENVS.items():
+    for env_id, (entry_point, max_steps, _extra, kwargs) in ENVS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps,
+                         kwargs=kwargs)
 
 
 def make(env_id: str, **kwargs) -> gym.Env:
@@ -43,7 +49,7 @@ def make(env_id: str, **kwargs) -> gym.Env:
     try:
         return gym.make(env_id, **kwargs)
     except ImportError as err:
-        extra = ENVS.get(env_id, ("", 0, "all"))[2]
+        extra = ENVS.get(env_id, ("", 0, "all", {}))[2]
         raise ImportError(
             f"{env_id} needs extra packages: pip install 'imle-policy[{extra}]' ({err})"
         ) from err

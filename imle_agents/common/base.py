@@ -505,8 +505,11 @@ class BaseAgent:
         return out
 
     @torch.no_grad()
-    def generate(self, observation, z) -> np.ndarray:
-        """Chunks (n, T_p, A) in action units for given latents z (n, T_p, A)."""
+    def generate(self, observation, z, generator: torch.Generator | None = None) -> np.ndarray:
+        """Chunks (n, T_p, A) in action units for given latents z (n, T_p, A).
+
+        ``generator`` feeds any randomness the method draws beyond z (DDPM's per-step
+        noise), so that :meth:`sample` with a seed repeats."""
         self._require_trained()
         z = torch.as_tensor(np.asarray(z, dtype=np.float32), device=self.device)
         if z.ndim != 3 or tuple(z.shape[1:]) != self.chunk_shape:
@@ -514,13 +517,19 @@ class BaseAgent:
                              f"{self.chunk_shape[1]}), got {tuple(z.shape)}")
         self.ema.averaged.eval()
         cond = self._condition(self.ema.averaged, self._window(observation))
-        chunks = self._generate(self.ema.averaged, cond.expand(len(z), -1), z)
+        chunks = self._generate(self.ema.averaged, cond.expand(len(z), -1), z,
+                                **self._noise_kwargs(generator, len(z)))
         return self._to_actions(chunks)
+
+    def _noise_kwargs(self, generator: torch.Generator | None, n: int) -> dict:
+        """Extra ``_generate`` arguments for a method that draws noise while generating."""
+        return {}
 
     def sample(self, observation, n: int = 32, seed: int | None = None) -> np.ndarray:
         """``n`` action-chunk proposals (n, T_p, A) for one observation or window."""
         gen = self._rng if seed is None else torch.Generator().manual_seed(seed)
-        return self.generate(observation, torch.randn((n, *self.chunk_shape), generator=gen))
+        return self.generate(observation, torch.randn((n, *self.chunk_shape), generator=gen),
+                             generator=gen)
 
     # -- checkpoints -------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:

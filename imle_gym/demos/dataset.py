@@ -54,12 +54,27 @@ class DemoDataset(Sequence):
 
     # -- properties --------------------------------------------------------------------
     @property
+    def is_robosuite(self) -> bool:
+        """A robosuite-type file (robomimic's own datasets): ``env_name`` is robosuite's
+        task name and ``env_kwargs`` are robosuite arguments."""
+        return self.env_meta.get("type") == store.ROBOSUITE_TYPE
+
+    @property
     def env_id(self) -> str | None:
-        return self.env_meta.get("env_name")
+        """The Gymnasium id to evaluate in (``imle/Lift-v0`` for robosuite's ``Lift``)."""
+        name = self.env_meta.get("env_name")
+        if self.is_robosuite and name:
+            from imle_gym.envs.robomimic.tasks import task_for
+
+            return task_for(name).env_id
+        return name
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
-        return dict(self.env_meta.get("env_kwargs") or {})
+        """Keyword arguments for ``imle_gym.make(env_id)``: a robosuite file's arguments
+        travel whole as ``robosuite_kwargs``."""
+        kwargs = dict(self.env_meta.get("env_kwargs") or {})
+        return {"robosuite_kwargs": kwargs} if self.is_robosuite else kwargs
 
     @property
     def obs_keys(self) -> list[str]:
@@ -188,4 +203,20 @@ def load(path: str | os.PathLike, filter_key: str | None = None,
         lacks is a ``KeyError`` that lists the keys it has.
     """
     episodes, env_meta, masks = store.read(path, filter_key, obs_keys)
+    if env_meta.get("type") == store.ROBOSUITE_TYPE:
+        episodes = [_with_flat_state(e, env_meta["env_name"]) for e in episodes]
     return DemoDataset(episodes, env_meta, masks, Path(path))
+
+
+def _with_flat_state(episode: Episode, env_name: str | None) -> Episode:
+    """Add ``obs/state`` (the low-dim keys concatenated, as ``obs_type="state"`` of the
+    robomimic envs observes) to an episode of a robomimic file that lacks it."""
+    from imle_gym.envs.robomimic.tasks import BY_ROBOSUITE_NAME, flat_state
+
+    task = BY_ROBOSUITE_NAME.get(env_name or "")
+    if task is None or "state" in episode.obs or not all(
+            k in episode.obs for k in task.low_dim_keys):
+        return episode
+    obs = {**episode.obs, "state": flat_state(episode.obs, task)}
+    return Episode(episode.actions, obs, episode.rewards, episode.dones, episode.states,
+                   episode.attrs, episode.name)

@@ -20,13 +20,17 @@ class ReplayReport:
 
 
 def replay(demos: DemoDataset, index: int = 0, render: bool = False) -> ReplayReport:
-    """Restore the demo's first state, play its actions, and compare states step by step."""
+    """Restore the demo's first state (and, for robomimic files, its model), play its
+    actions, and compare states step by step."""
     episode = demos[index]
     if episode.states is None:
         raise ValueError(f"{episode.name} has no 'states', so it cannot be replayed exactly")
     env = demos.make_env(render_mode="rgb_array" if render else None)
+    options = {"reset_to_state": episode.states[0]}
+    if demos.is_robosuite and "model_file" in episode.attrs:
+        options["model_file"] = episode.attrs["model_file"]  # robomimic: the demo's own model
     try:
-        env.reset(options={"reset_to_state": episode.states[0]})
+        env.reset(options=options)
         frames = [env.render()] if render else []
         errors, success = [], False
         for t, action in enumerate(episode.actions):

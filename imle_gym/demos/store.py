@@ -160,6 +160,16 @@ def read_env_meta(data: h5py.Group, path: Path) -> dict[str, Any]:
     return meta
 
 
+def read_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """Only the ``env_args`` of a demo file (no episodes are read)."""
+    path = Path(path)
+    with _open(path) as f:
+        if "data" not in f:
+            raise DemoFileError(f"{path} has no 'data' group, so it is not a robomimic-layout "
+                                f"demo file (top-level keys: {sorted(f.keys())})")
+        return read_env_meta(f["data"], path)
+
+
 def _read_episode(group: h5py.Group, name: str, obs_keys, path: Path) -> Episode:
     where = f"{path}: data/{name}"
     if "actions" not in group:

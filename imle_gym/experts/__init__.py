@@ -13,15 +13,22 @@ import importlib
 EXPERTS = {
     "imle/PushT-v0": "imle_gym.experts.pusht_expert:PushTExpert",
     "imle/UR3BlockPush-v0": "imle_gym.experts.ur3_expert:UR3BlockPushExpert",
+    "imle/Lift-v0": "imle_gym.experts.robomimic_experts:LiftExpert",
+    "imle/Can-v0": "imle_gym.experts.robomimic_experts:CanExpert",
+    "imle/Square-v0": "imle_gym.experts.robomimic_experts:SquareExpert",
 }
 
 
 def make_expert(env_id: str):
     """The scripted expert for ``env_id``; a clear error where none exists."""
     if env_id not in EXPERTS:
+        hint = "Record demos by teleoperation or load a file you have instead."
+        if env_id in ("imle/ToolHang-v0", "imle/Transport-v0"):
+            hint = ("Train from robomimic's own demo file for this task instead (e.g. its "
+                    "proficient-human low_dim file): imle train --demos FILE; the file sets "
+                    "up the env.")
         raise KeyError(
-            f"no scripted expert for {env_id!r}; experts exist for {sorted(EXPERTS)}. "
-            "Record demos by teleoperation or load a file you have instead."
+            f"no scripted expert for {env_id!r}; experts exist for {sorted(EXPERTS)}. {hint}"
         )
     module, cls = EXPERTS[env_id].split(":")
     return getattr(importlib.import_module(module), cls)()

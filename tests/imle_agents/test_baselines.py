@@ -24,6 +24,9 @@ def test_baselines_share_the_api(cls, extra, pusht_demos, tmp_path):
     actions, state = agent.predict(obs, deterministic=True, episode_start=np.ones(2))
     assert actions.shape == (2, 2) and env.action_space.contains(actions[0])
     assert agent.sample(obs[0], n=3).shape == (3, 16, 2)
+    # A seed repeats the proposals, DDPM's per-step noise included.
+    np.testing.assert_array_equal(agent.sample(obs[0], n=3, seed=5),
+                                  agent.sample(obs[0], n=3, seed=5))
     loaded = cls.load(agent.save(tmp_path / "a.zip"), env=env)
     again, _ = loaded.predict(obs, deterministic=True, episode_start=np.ones(2))
     np.testing.assert_array_equal(actions, again)

@@ -58,54 +58,6 @@ def test_a_failed_write_leaves_the_old_file(tmp_path):
     assert len(demos.load(path)) == 1 and not list(tmp_path.glob("*.partial"))
 
 
-def write_robomimic_file(path, n_demos=12):
-    """A file in robomimic's documented layout, written with h5py, not our writer."""
-    rng = np.random.default_rng(0)
-    with h5py.File(path, "w") as f:
-        data = f.create_group("data")
-        env_args = {"env_name": "Lift", "type": 1, "env_kwargs": {"control_freq": 20}}
-        data.attrs["env_args"] = json.dumps(env_args)
-        total = 0
-        for i in range(n_demos):
-            n = 4 + i
-            g = data.create_group(f"demo_{i}")
-            g.attrs["num_samples"] = n
-            g.attrs["model_file"] = "<mujoco/>"
-            g.create_dataset("actions", data=np.full((n, 7), i, dtype=np.float64))
-            g.create_dataset("states", data=rng.normal(size=(n, 32)))
-            g.create_dataset("rewards", data=np.zeros(n))
-            g.create_dataset("dones", data=np.zeros(n, dtype=np.int64))
-            g.create_dataset("obs/robot0_eef_pos", data=rng.normal(size=(n, 3)))
-            g.create_dataset("obs/object", data=rng.normal(size=(n, 10)))
-            g.create_dataset("obs/agentview_image", data=np.zeros((n, 8, 8, 3), np.uint8))
-            total += n
-        data.attrs["total"] = total
-        names = [f"demo_{i}".encode() for i in range(n_demos)]
-        f.create_dataset("mask/train", data=np.array(names[:-2]))
-        f.create_dataset("mask/valid", data=np.array(names[-2:]))
-
-
-def test_robomimic_files_load_unchanged(tmp_path):
-    path = tmp_path / "robomimic.hdf5"
-    write_robomimic_file(path)
-    ds = demos.load(path)
-    assert [e.name for e in ds][:3] == ["demo_0", "demo_1", "demo_2"]
-    assert [e.name for e in ds][-3:] == ["demo_9", "demo_10", "demo_11"]  # by number
-    assert ds.env_id == "Lift" and ds.env_meta["type"] == 1
-    assert ds[0].attrs["model_file"] == "<mujoco/>"
-    assert ds.obs_keys == ["agentview_image", "object", "robot0_eef_pos"]
-    valid = demos.load(path, filter_key="valid")
-    assert [e.name for e in valid] == ["demo_10", "demo_11"]
-    train, held_out = ds.split()
-    assert len(train) == 10 and [e.name for e in held_out] == ["demo_10", "demo_11"]
-    only = demos.load(path, obs_keys=["object"])
-    assert only.obs_keys == ["object"]
-    with pytest.raises(KeyError, match="robot0_eef_pos"):
-        demos.load(path, obs_keys=["robot0_joint_pos"])
-    with pytest.raises(KeyError, match="no mask"):
-        demos.load(path, filter_key="test")
-
-
 @pytest.mark.parametrize("damage, message", [
     ("text", "not a readable HDF5"),
     ("truncate", "not a readable HDF5"),

@@ -1,0 +1,41 @@
+"""robomimic's robosuite tasks (extra ``robomimic``): envs, settings, file compatibility.
+
+``tasks`` and ``config`` import no robosuite, so robomimic files can be read and their
+settings converted without it; ``env`` needs it.
+"""
+
+from __future__ import annotations
+
+import os
+
+from imle_gym.envs.robomimic.tasks import TASKS, Task, flat_state, task_for
+
+
+def make_from_demo_file(path: str | os.PathLike, **overrides):
+    """Rebuild the env that recorded a robomimic HDF5 file, from its ``env_args``.
+
+    Works for robomimic's own files (robosuite type, any robosuite version's controller
+    format) and for files written here. ``overrides`` go to the env (``obs_type``,
+    ``render_mode``...).
+    """
+    import imle_gym
+    from imle_gym.demos import store
+
+    meta = store.read_meta(path)
+    if meta.get("type") == store.ROBOSUITE_TYPE:
+        return imle_gym.make(task_for(meta["env_name"]).env_id,
+                             robosuite_kwargs=meta.get("env_kwargs"), **overrides)
+    if not meta.get("env_name"):
+        raise ValueError(f"{path} names no env in data.attrs['env_args']")
+    return imle_gym.make(meta["env_name"], **{**meta.get("env_kwargs", {}), **overrides})
+
+
+def __getattr__(name: str):
+    if name in ("RobomimicEnv", "import_robosuite"):
+        from imle_gym.envs.robomimic import env
+
+        return getattr(env, name)
+    raise AttributeError(name)
+
+
+__all__ = ["TASKS", "Task", "flat_state", "task_for", "make_from_demo_file"]

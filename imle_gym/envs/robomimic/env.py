@@ -1,0 +1,260 @@
+"""``imle/Lift-v0``, ``imle/Can-v0``, ``imle/Square-v0``, ``imle/ToolHang-v0``,
+``imle/Transport-v0``: robosuite 1.5 tasks with robomimic's settings and observation keys."""
+
+from __future__ import annotations
+
+import inspect
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from imle_gym.envs.robomimic import config
+from imle_gym.envs.robomimic.tasks import Task, flat_state, task_for
+
+_ROBOSUITE_LOGGER = "robosuite_logs"
+
+
+def import_robosuite():
+    """Import robosuite without its import-time warnings (no private macro file, no
+    robosuite_models, no mink); its later warnings and errors still show."""
+    logger = logging.getLogger(_ROBOSUITE_LOGGER)
+
+    def quiet(record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR
+
+    logger.addFilter(quiet)
+    try:
+        import robosuite
+    except ImportError as err:
+        raise ImportError("the robomimic tasks need robosuite: pip install "
+                          "'imle-policy[robomimic]' (it pins numpy<2: use its own venv, "
+                          "see docs/envs/robomimic.md)") from err
+    finally:
+        logger.removeFilter(quiet)
+    logger.setLevel(logging.WARNING)  # robosuite's INFO lines (controller file loaded ...)
+    return robosuite
+
+
+@dataclass
+class RobosuiteView:
+    """What a scripted expert reads: robosuite's raw observations and the env itself
+    (privileged: object poses, sites, the simulator)."""
+
+    obs: dict[str, np.ndarray]
+    env: Any
+
+
+class RobomimicEnv(gym.Env):
+    """A robosuite manipulation task as robomimic sets it up, behind Gymnasium's API.
+
+    ## Description
+    A Franka Panda (two for Transport) under robosuite's OSC_POSE controller at 20 Hz,
+    with robomimic's controller settings, observation keys and 84x84 cameras. Success is
+    the task's own ``_check_success``. The robosuite arguments can come from a robomimic
+    demo file (:func:`make_from_demo_file`), whose controller config is converted from
+    the pre-1.5 format when needed.
+
+    ## Action Space
+    ``Box(-1, 1, (7 * n_robots,), float32)`` per arm: end-effector position delta
+    (x 0.05 m), axis-angle rotation delta (x 0.5 rad), both in the world frame, then the
+    gripper (-1 open, +1 close).
+
+    ## Observation Space
+    - ``"state"``: ``Box((D,), float32)``, robomimic's low-dim keys concatenated:
+      ``robot0_eef_pos`` (3), ``robot0_eef_quat`` (4, xyzw), ``robot0_gripper_qpos`` (2)
+      per robot, then ``object`` (the task's object-state: Lift 10, Can 14, Square 14,
+      ToolHang 44, Transport 41).
+    - ``"pixels_agent_pos"``: ``Dict`` of those low-dim keys plus the cameras
+      (``agentview_image``, ``robot0_eye_in_hand_image``, ...; ``(84, 84, 3)`` uint8,
+      upright), the keys robomimic's image datasets use.
+
+    ## Rewards
+    1.0 on a step where the task is solved, else 0.0 (robosuite's sparse reward).
+
+    ## Episode End
+    Terminates on success; truncated at the task's horizon by the registered
+    ``max_episode_steps`` (Lift, Can, Square 400; ToolHang, Transport 700).
+
+    ## Arguments
+    ``task`` (our id or robosuite's name), ``obs_type``, ``render_mode`` (``"rgb_array"``,
+    256x256 from the task's render camera), ``camera_size`` (84), ``robosuite_kwargs``
+    (from a demo file's ``env_kwargs``), ``fast_rendering`` (True: shadows,
+    multisampling and reflections off; False: robosuite's look, for videos). Rendering
+    is headless (EGL).
+    ``reset(options={"reset_to_state": s})`` restores a robomimic ``states`` row (sim
+    time, qpos, qvel); ``options={"model_file": xml}`` first loads a demo's own MJCF
+    (robomimic files store one per demo).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, task: str, obs_type: str = "state", render_mode: str | None = None,
+                 camera_size: int = 84, render_size: int = 256,
+                 robosuite_kwargs: dict[str, Any] | None = None,
+                 fast_rendering: bool = True) -> None:
+        self.task: Task = task_for(task)
+        if obs_type not in ("state", "pixels_agent_pos"):
+            raise ValueError(f"unknown obs_type {obs_type!r}; choose state or pixels_agent_pos")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.obs_type, self.render_mode = obs_type, render_mode
+        self.camera_size, self.render_size = int(camera_size), int(render_size)
+        self._env = self._make_robosuite(robosuite_kwargs, fast_rendering)
+        low, high = self._env.action_spec
+        self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32),
+                                       dtype=np.float32)
+        raw = self._env._get_observations(force_update=True)
+        self.observation_space = self._space_for(self._observation(raw))
+
+    # -- construction ------------------------------------------------------------------
+    def _make_robosuite(self, file_kwargs: dict[str, Any] | None, fast_rendering: bool):
+        suite = import_robosuite()
+        kwargs = config.robosuite_kwargs(file_kwargs)
+        kwargs.setdefault("robots", ["Panda"] * self.task.n_robots)
+        if self.task.n_robots == 2:
+            kwargs.setdefault("env_configuration", "opposed")
+        pixels = self.obs_type != "state"
+        offscreen = pixels or self.render_mode == "rgb_array"
+        kwargs.update(
+            has_renderer=False, has_offscreen_renderer=offscreen, use_camera_obs=pixels,
+            use_object_obs=True, camera_names=list(self.task.cameras),
+            camera_heights=self.camera_size, camera_widths=self.camera_size,
+            ignore_done=True, horizon=self.task.horizon, hard_reset=False)
+        env_class = suite.environments.base.REGISTERED_ENVS[self.task.robosuite_name]
+        # Subclasses such as PickPlaceCan take **kwargs: accept what any base class names.
+        accepted = {name for cls in env_class.__mro__ if "__init__" in vars(cls)
+                    for name in inspect.signature(cls.__init__).parameters} - {"self"}
+        kwargs = config.drop_unknown(kwargs, accepted, f"robosuite {self.task.robosuite_name}")
+        self.robosuite_kwargs = kwargs
+        return (_fast_rendering(env_class) if fast_rendering else env_class)(**kwargs)
+
+    def _space_for(self, obs) -> spaces.Space:
+        def box(x: np.ndarray) -> spaces.Box:
+            if x.dtype == np.uint8:
+                return spaces.Box(0, 255, x.shape, np.uint8)
+            return spaces.Box(-np.inf, np.inf, x.shape, np.float32)
+
+        if isinstance(obs, dict):
+            return spaces.Dict({k: box(v) for k, v in obs.items()})
+        return box(obs)
+
+    # -- observations ------------------------------------------------------------------
+    def _robomimic_obs(self, raw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        obs = {"object": raw["object-state"]}
+        for key in self.task.low_dim_keys[:-1]:
+            obs[key] = raw[key]
+        return {k: np.asarray(v, np.float32) for k, v in obs.items()}
+
+    def _observation(self, raw: dict[str, np.ndarray]):
+        low_dim = self._robomimic_obs(raw)
+        if self.obs_type == "state":
+            return flat_state(low_dim, self.task)
+        images = {k: np.ascontiguousarray(raw[k][::-1]) for k in self.task.image_keys}
+        return {**low_dim, **images}
+
+    def expert_state(self) -> RobosuiteView:
+        return RobosuiteView(self._env._get_observations(), self._env)
+
+    def hold_action(self) -> np.ndarray:
+        """Zero motion with the grippers left as they are (robosuite moves a gripper by
+        the sign of its command, so 0 holds it)."""
+        return np.zeros(self.action_space.shape, np.float32)
+
+    def _reset_grippers(self) -> None:
+        """robosuite keeps each gripper's command in the gripper model and never resets
+        it without a hard reset; zero it, so an episode does not inherit the last one's."""
+        for robot in self._env.robots:
+            for gripper in robot.gripper.values():
+                if hasattr(gripper, "current_action"):
+                    gripper.current_action = np.zeros_like(gripper.current_action)
+
+    # -- Gymnasium API -----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        # robosuite draws placements and arm noise from env.rng; reseed it in place so the
+        # placement samplers, which hold a reference to it, see the new stream.
+        fresh = np.random.default_rng(int(self.np_random.integers(2**63)))
+        self._env.rng.bit_generator.state = fresh.bit_generator.state
+        model_file = (options or {}).get("model_file")
+        if model_file is not None:
+            # A demo's own MJCF (robomimic's per-demo ``model_file``), with its asset paths
+            # pointed at this robosuite install, as robomimic's playback does.
+            self._env.reset_from_xml_string(self._env.edit_model_xml(model_file))
+        raw = self._env.reset()
+        self._reset_grippers()
+        state = (options or {}).get("reset_to_state")
+        if state is not None:
+            raw = self.reset_to_state(state)
+        return self._observation(raw), {"is_success": bool(self._env._check_success())}
+
+    def reset_to_state(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """Set the simulator to a robomimic ``states`` row; returns raw observations.
+
+        A row holds time, qpos and qvel, not the grippers' commands, which are set to
+        their episode-start value: replay from an episode's first state is exact."""
+        state = np.asarray(state, dtype=np.float64)
+        expected = self._env.sim.get_state().flatten().shape
+        if state.shape != expected:
+            raise ValueError(f"reset_to_state needs a state of shape {expected} for "
+                             f"{self.task.env_id}, got {state.shape}")
+        self._env.sim.set_state_from_flattened(state)
+        self._env.sim.forward()
+        self._reset_grippers()
+        # With lite physics the arm controllers cache kinematics between steps: refresh
+        # them from the restored state, or the first step acts on the old one.
+        for robot in self._env.robots:
+            for controller in robot.composite_controller.part_controllers.values():
+                controller.update(force=True)
+                controller.reset_goal()
+        return self._env._get_observations(force_update=True)
+
+    def get_state(self) -> np.ndarray:
+        """robomimic's flattened simulator state: time, qpos, qvel."""
+        return np.asarray(self._env.sim.get_state().flatten(), dtype=np.float64)
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, "
+                             f"got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action holds NaN or inf: {action}")
+        raw, _, _, _ = self._env.step(np.clip(action, -1.0, 1.0))
+        success = bool(self._env._check_success())
+        return self._observation(raw), float(success), success, False, {"is_success": success}
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        frame = self._env.sim.render(camera_name=self.task.render_camera,
+                                     width=self.render_size, height=self.render_size)
+        return np.ascontiguousarray(frame[::-1])
+
+    def close(self) -> None:
+        if getattr(self, "_env", None) is not None:
+            self._env.close()
+            self._env = None
+
+
+_FAST: dict[type, type] = {}
+
+
+def _fast_rendering(env_class: type) -> type:
+    """``env_class`` with shadows, multisampling and reflections off in the model before
+    robosuite makes its render context (an 84x84 Lift camera frame: 11 ms instead of 24
+    on this CPU's software EGL). One subclass per task class, made once."""
+    if env_class not in _FAST:
+        def _initialize_sim(self, xml_string=None):
+            env_class._initialize_sim(self, xml_string)
+            model = self.sim.model._model
+            model.vis.quality.shadowsize, model.vis.quality.offsamples = 0, 0
+            model.light_castshadow[:] = 0
+            model.mat_reflectance[:] = 0  # a reflective table renders the scene twice
+
+        _FAST[env_class] = type(f"Fast{env_class.__name__}", (env_class,),
+                                {"_initialize_sim": _initialize_sim})
+    return _FAST[env_class]

@@ -1,0 +1,66 @@
+"""The five robomimic tasks: robosuite name, horizon, observation keys and cameras.
+
+Plain data with no robosuite import, so demo files can be read and checked where
+robosuite is not installed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Task:
+    env_id: str  # our id, e.g. "imle/Lift-v0"
+    robosuite_name: str  # robosuite's env name, as robomimic's env_args["env_name"] has it
+    horizon: int  # episode steps at 20 Hz (the paper's table)
+    n_robots: int
+    cameras: tuple[str, ...]  # robosuite camera names for pixel observations
+    render_camera: str
+
+    @property
+    def low_dim_keys(self) -> tuple[str, ...]:
+        """robomimic's low-dim observation keys, in the order ``state`` concatenates them."""
+        per_robot = ("eef_pos", "eef_quat", "gripper_qpos")
+        return tuple(f"robot{i}_{k}" for i in range(self.n_robots) for k in per_robot) + (
+            "object",)
+
+    @property
+    def image_keys(self) -> tuple[str, ...]:
+        return tuple(f"{c}_image" for c in self.cameras)
+
+
+TASKS: dict[str, Task] = {t.env_id: t for t in (
+    Task("imle/Lift-v0", "Lift", 400, 1, ("agentview", "robot0_eye_in_hand"), "agentview"),
+    Task("imle/Can-v0", "PickPlaceCan", 400, 1, ("agentview", "robot0_eye_in_hand"),
+         "agentview"),
+    Task("imle/Square-v0", "NutAssemblySquare", 400, 1, ("agentview", "robot0_eye_in_hand"),
+         "agentview"),
+    Task("imle/ToolHang-v0", "ToolHang", 700, 1, ("sideview", "robot0_eye_in_hand"),
+         "sideview"),
+    Task("imle/Transport-v0", "TwoArmTransport", 700, 2,
+         ("shouldercamera0", "shouldercamera1", "robot0_eye_in_hand", "robot1_eye_in_hand"),
+         "agentview"),
+)}
+BY_ROBOSUITE_NAME = {t.robosuite_name: t for t in TASKS.values()}
+
+
+def task_for(name: str) -> Task:
+    """The task for our env id or robosuite's env name; a clear error for anything else."""
+    if name in TASKS:
+        return TASKS[name]
+    if name in BY_ROBOSUITE_NAME:
+        return BY_ROBOSUITE_NAME[name]
+    raise KeyError(f"{name!r} is not a robomimic task here; known: "
+                   f"{sorted(BY_ROBOSUITE_NAME)} (robosuite names) or {sorted(TASKS)}")
+
+
+def flat_state(obs: dict[str, np.ndarray], task: Task) -> np.ndarray:
+    """Concatenate the low-dim keys into the ``state`` vector (last axis), as float32."""
+    missing = [k for k in task.low_dim_keys if k not in obs]
+    if missing:
+        raise KeyError(f"{task.env_id} state needs observation keys {list(task.low_dim_keys)}; "
+                       f"missing {missing} (the file has {sorted(obs)})")
+    return np.concatenate([np.asarray(obs[k], np.float32) for k in task.low_dim_keys], axis=-1)

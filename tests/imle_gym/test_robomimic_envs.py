@@ -1,0 +1,130 @@
+"""The robosuite tasks (extra ``robomimic``, its own venv: see docs/envs/robomimic.md)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+import imle_gym  # noqa: E402
+from imle_gym import demos  # noqa: E402
+from imle_gym.demos.replay import replay  # noqa: E402
+from imle_gym.envs.robomimic import TASKS, make_from_demo_file  # noqa: E402
+from imle_gym.experts.collect import run_episode  # noqa: E402
+
+from .test_robomimic_files import write_robomimic_lift  # noqa: E402
+
+
+@pytest.mark.parametrize("env_id", sorted(TASKS))
+def test_check_env_state(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = imle_gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=False)
+    assert env.spec.max_episode_steps == TASKS[env_id].horizon
+    env.close()
+
+
+def test_check_env_pixels_and_render():
+    env = imle_gym.make("imle/Lift-v0", obs_type="pixels_agent_pos", render_mode="rgb_array")
+    check_env(env.unwrapped)
+    obs, _ = env.reset(seed=0)
+    image = obs["agentview_image"]
+    assert image.shape == (84, 84, 3) and image.dtype == np.uint8 and image.std() > 5
+    # Upright: the table (bottom rows) is nearer the camera than the far wall (top rows).
+    assert set(obs) >= {"robot0_eye_in_hand_image", "robot0_eef_pos", "object"}
+    frame = env.render()
+    assert frame.shape == (256, 256, 3) and frame.std() > 5
+    model = env.unwrapped._env.sim.model._model
+    assert model.vis.quality.shadowsize == 0 and model.vis.quality.offsamples == 0
+    env.close()
+
+
+def test_seed_reproduces_and_grippers_do_not_carry_over():
+    env = imle_gym.make("imle/Lift-v0")
+    first, _ = env.reset(seed=7)
+    for _ in range(15):  # close the gripper, so a stale command would show next episode
+        env.step(np.r_[np.zeros(6), 1.0].astype(np.float32))
+    again, _ = env.reset(seed=7)
+    np.testing.assert_array_equal(first, again)
+    a = [env.step(np.r_[0.3, 0, 0, 0, 0, 0, -1].astype(np.float32))[0] for _ in range(5)]
+    env.reset(seed=7)
+    b = [env.step(np.r_[0.3, 0, 0, 0, 0, 0, -1].astype(np.float32))[0] for _ in range(5)]
+    np.testing.assert_array_equal(np.array(a), np.array(b))
+    other, _ = env.reset(seed=8)
+    assert not np.array_equal(first, other)
+    env.close()
+
+
+def test_bad_actions_and_states_are_refused():
+    env = imle_gym.make("imle/Lift-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(6, np.float32))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(7, np.nan, np.float32))
+    with pytest.raises(ValueError, match="reset_to_state needs a state of shape"):
+        env.reset(options={"reset_to_state": np.zeros(3)})
+    with pytest.raises(ValueError, match="obs_type"):
+        imle_gym.make("imle/Lift-v0", obs_type="keypoints")
+    env.close()
+
+
+@pytest.mark.parametrize("env_id,seeds", [("imle/Lift-v0", range(4)), ("imle/Can-v0", range(2))])
+def test_experts_succeed_and_replay(env_id, seeds):
+    episodes = [run_episode(env_id, s) for s in seeds]
+    assert all(e.success for e in episodes)
+    assert len({e.attrs["strategy"] for e in episodes}) == 2  # both modes appear
+    ds = demos.DemoDataset(episodes, {"env_name": env_id, "type": 2,
+                                      "env_kwargs": {"obs_type": "state"}})
+    report = replay(ds, 0)
+    assert report.recorded_success and report.replayed_success
+    assert report.steps == len(episodes[0])
+
+
+def test_make_from_a_robomimic_file_converts_its_controller(tmp_path):
+    env = make_from_demo_file(write_robomimic_lift(tmp_path / "lift_ph.hdf5", n_demos=2))
+    controller = env.unwrapped.robosuite_kwargs["controller_configs"]
+    assert controller["type"] == "BASIC"
+    arm = env.unwrapped._env.robots[0].composite_controller.part_controllers["right"]
+    assert arm.input_ref_frame == "world" and arm.input_type == "delta"
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (19,) and env.spec.id == "imle/Lift-v0"
+    env.close()
+
+
+def test_images_are_rendered_from_states(tmp_path):
+    episode = run_episode("imle/Lift-v0", 0)
+    path = demos.save(tmp_path / "lift.hdf5", [episode], env_id="imle/Lift-v0",
+                      env_kwargs={"obs_type": "state"})
+    ds = demos.load(path).render_obs("pixels_agent_pos")
+    images = ds[0].obs["agentview_image"]
+    assert images.shape == (len(episode), 84, 84, 3) and images.dtype == np.uint8
+    assert not np.array_equal(images[0], images[-1])  # the cube has been lifted
+    assert json.loads(json.dumps(ds.env_kwargs)) == {"obs_type": "state"}
+
+
+def test_replay_loads_a_robomimic_demo_model_file(tmp_path):
+    """robomimic files carry each demo's MJCF with the recording machine's asset paths."""
+    episode = run_episode("imle/Lift-v0", 1)
+    env = imle_gym.make("imle/Lift-v0")
+    env.reset(seed=1)
+    xml = env.unwrapped._env.model.get_xml()  # robosuite MJCF, absolute asset paths
+    assert "robosuite/models/assets" in xml
+    env.close()
+    import robosuite
+
+    local = str(Path(robosuite.__file__).parent)
+    episode.attrs["model_file"] = xml.replace(local, "/home/someone/src/robosuite/robosuite")
+    assert local not in episode.attrs["model_file"]
+    path = tmp_path / "lift_robosuite_type.hdf5"
+    demos.save(path, [episode], env_id="Lift", env_type=1, env_kwargs={})
+    ds = demos.load(path)
+    assert ds.env_id == "imle/Lift-v0" and ds.is_robosuite
+    report = replay(ds, 0)
+    assert report.recorded_success and report.replayed_success

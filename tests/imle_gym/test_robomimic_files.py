@@ -1,0 +1,163 @@
+"""robomimic files and settings without robosuite: layout, order, masks, flat state,
+controller conversion from the pre-1.5 format, and training one step from such a file."""
+
+import importlib.util
+import json
+
+import h5py
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from imle_gym import demos
+from imle_gym.envs.robomimic import config
+from imle_gym.envs.robomimic.tasks import TASKS, task_for
+
+# A controller block exactly as robomimic's published files (robosuite <= 1.4) store it.
+OLD_CONTROLLER_JSON = """{"type": "OSC_POSE", "input_max": 1, "input_min": -1,
+ "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
+ "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5], "kp": 150, "damping": 1,
+ "impedance_mode": "fixed", "kp_limits": [0, 300], "damping_limits": [0, 10],
+ "position_limits": null, "orientation_limits": null, "uncouple_pos_ori": true,
+ "control_delta": true, "interpolation": null, "ramp_ratio": 0.2}"""
+HAS_ROBOSUITE = importlib.util.find_spec("robosuite") is not None
+
+
+def write_robomimic_lift(path, n_demos=12, images=False):
+    """A small file in robomimic's documented layout, written with h5py directly."""
+    rng = np.random.default_rng(0)
+    env_args = {"env_name": "Lift", "type": 1, "env_version": "1.4.1", "env_kwargs": {
+        "has_renderer": False, "has_offscreen_renderer": False, "ignore_done": True,
+        "use_object_obs": True, "use_camera_obs": False, "control_freq": 20,
+        "controller_configs": json.loads(OLD_CONTROLLER_JSON), "robots": ["Panda"],
+        "camera_depths": False, "camera_heights": 84, "camera_widths": 84,
+        "reward_shaping": False}}
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs["env_args"] = json.dumps(env_args)
+        total = 0
+        for i in range(n_demos):
+            n = 20 + i
+            g = data.create_group(f"demo_{i}")
+            g.attrs["num_samples"] = n
+            g.attrs["model_file"] = "<mujoco model='base'></mujoco>"
+            g.create_dataset("actions", data=rng.uniform(-1, 1, (n, 7)))
+            g.create_dataset("rewards", data=np.r_[np.zeros(n - 1), 1.0])
+            g.create_dataset("dones", data=np.r_[np.zeros(n - 1), 1].astype(np.int64))
+            g.create_dataset("states", data=rng.normal(size=(n, 32)))
+            obs = g.create_group("obs")
+            obs.create_dataset("robot0_eef_pos", data=np.full((n, 3), float(i)))
+            obs.create_dataset("robot0_eef_quat", data=rng.normal(size=(n, 4)))
+            obs.create_dataset("robot0_gripper_qpos", data=rng.normal(size=(n, 2)))
+            obs.create_dataset("object", data=rng.normal(size=(n, 10)))
+            obs.create_dataset("robot0_joint_pos", data=rng.normal(size=(n, 7)))
+            if images:
+                obs.create_dataset("agentview_image",
+                                   data=rng.integers(0, 255, (n, 84, 84, 3), dtype=np.uint8))
+            total += n
+        data.attrs["total"] = total
+        names = [f"demo_{i}" for i in range(n_demos)]
+        f.create_dataset("mask/train", data=np.array(names[:-2], dtype="S"))
+        f.create_dataset("mask/valid", data=np.array(names[-2:], dtype="S"))
+    return path
+
+
+def test_old_controller_config_is_converted_with_its_meaning():
+    new = config.convert_controller_config(json.loads(OLD_CONTROLLER_JSON))
+    assert new["type"] == "BASIC" and list(new["body_parts"]) == ["right"]
+    arm = new["body_parts"]["right"]
+    assert arm["type"] == "OSC_POSE" and arm["damping_ratio"] == 1
+    assert arm["damping_ratio_limits"] == [0, 10] and arm["kp"] == 150
+    assert arm["input_type"] == "delta" and arm["input_ref_frame"] == "world"
+    assert arm["gripper"] == {"type": "GRIP"}
+    assert not {"damping", "damping_limits", "control_delta"} & set(arm)
+    # A config already in robosuite 1.5's format is left as it is, and a copy is returned.
+    assert config.convert_controller_config(new) == new
+    assert config.convert_controller_config(new) is not new
+    absolute = config.convert_controller_config({"type": "OSC_POSE", "control_delta": False})
+    assert absolute["body_parts"]["right"]["input_type"] == "absolute"
+
+
+def test_bad_controller_configs_are_refused_by_name():
+    with pytest.raises(ValueError, match="unknown controller config type 'TELEPORT'"):
+        config.convert_controller_config({"type": "TELEPORT"})
+    with pytest.raises(TypeError, match="must be a dict"):
+        config.convert_controller_config("OSC_POSE")
+
+
+def test_robosuite_kwargs_from_a_file_keep_the_task_and_drop_rendering():
+    kwargs = config.robosuite_kwargs({"controller_configs": json.loads(OLD_CONTROLLER_JSON),
+                                      "has_offscreen_renderer": False, "horizon": 10,
+                                      "env_configuration": "single-arm-opposed",
+                                      "control_freq": 20, "robots": ["Panda", "Panda"]})
+    assert kwargs["controller_configs"]["type"] == "BASIC"
+    assert kwargs["env_configuration"] == "opposed"
+    assert kwargs["robots"] == ["Panda", "Panda"]
+    assert "horizon" not in kwargs and "has_offscreen_renderer" not in kwargs
+    defaults = config.robosuite_kwargs(None)
+    assert defaults["control_freq"] == 20 and defaults["reward_shaping"] is False
+    assert defaults["controller_configs"]["body_parts"]["right"]["kp"] == 150
+    with pytest.warns(UserWarning, match=r"\['lite'\]"):
+        assert config.drop_unknown({"lite": 1, "robots": 2}, {"robots"}, "x") == {"robots": 2}
+
+
+def test_task_table_matches_the_paper():
+    assert {t.robosuite_name: t.horizon for t in TASKS.values()} == {
+        "Lift": 400, "PickPlaceCan": 400, "NutAssemblySquare": 400, "ToolHang": 700,
+        "TwoArmTransport": 700}
+    assert task_for("Lift") is task_for("imle/Lift-v0")
+    assert task_for("TwoArmTransport").low_dim_keys[:3] == (
+        "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+    with pytest.raises(KeyError, match="not a robomimic task"):
+        task_for("Stack")
+
+
+def test_a_robomimic_file_loads_unchanged(tmp_path):
+    path = write_robomimic_lift(tmp_path / "lift_ph.hdf5", images=True)
+    ds = demos.load(path)
+    assert [e.name for e in ds][9:] == ["demo_9", "demo_10", "demo_11"]  # numeric order
+    assert ds.env_meta["env_name"] == "Lift" and ds.env_meta["type"] == 1
+    assert ds.env_id == "imle/Lift-v0" and ds.is_robosuite  # robosuite names map to our ids
+    assert ds.env_kwargs["robosuite_kwargs"]["controller_configs"]["type"] == "OSC_POSE"
+    ep = ds[10]
+    assert ep.obs["state"].shape == (30, 19) and ep.obs["state"].dtype == np.float32
+    np.testing.assert_array_equal(ep.obs["state"][:, :3], 10.0)  # robot0_eef_pos first
+    np.testing.assert_allclose(ep.obs["state"][:, -10:], ep.obs["object"], rtol=1e-6)
+    assert ep.obs["agentview_image"].shape == (30, 84, 84, 3)
+    assert ep.obs["agentview_image"].dtype == np.uint8
+    assert ep.states.shape == (30, 32) and ep.attrs["model_file"].startswith("<mujoco")
+    assert ep.success is True
+    train, valid = ds.split()
+    assert [e.name for e in valid] == ["demo_10", "demo_11"] and len(train) == 10
+    only_valid = demos.load(path, filter_key="valid")
+    assert [e.name for e in only_valid] == ["demo_10", "demo_11"]
+    assert demos.load(path, obs_keys=["object"]).obs_keys == ["object"]
+    with pytest.raises(KeyError, match="no mask"):
+        demos.load(path, filter_key="test")
+    with pytest.raises(KeyError, match="robot0_eye_in_hand_image"):
+        demos.load(path, obs_keys=["robot0_eye_in_hand_image"])
+
+
+def test_an_agent_trains_one_step_from_a_robomimic_file(tmp_path):
+    from imle_agents import IMLEAgent
+
+    ds = demos.load(write_robomimic_lift(tmp_path / "lift_ph.hdf5"))
+    agent = IMLEAgent(observation_space=spaces.Box(-np.inf, np.inf, (19,), np.float32),
+                      action_space=spaces.Box(-1, 1, (7,), np.float32), seed=0, device="cpu",
+                      down_dims=(16, 32), n_samples=4, batch_size=8)
+    agent.learn(ds, n_steps=1, progress_bar=False)
+    assert agent.num_steps == 1 and agent.demo_keys == {"obs": "state"}
+    assert agent.env_id == "imle/Lift-v0"
+    action = agent.predict(ds[0].obs["state"][0], deterministic=True)[0]
+    assert action.shape == (7,) and np.all(np.isfinite(action))
+
+
+@pytest.mark.skipif(HAS_ROBOSUITE, reason="robosuite is installed here")
+def test_without_robosuite_the_env_names_the_extra(tmp_path):
+    import imle_gym
+    from imle_gym.envs.robomimic import make_from_demo_file
+
+    with pytest.raises(ImportError, match=r"imle-policy\[robomimic\]"):
+        imle_gym.make("imle/Can-v0")
+    with pytest.raises(ImportError, match=r"imle-policy\[robomimic\]"):
+        make_from_demo_file(write_robomimic_lift(tmp_path / "lift_ph.hdf5"))
