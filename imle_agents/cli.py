@@ -69,6 +69,8 @@ def cmd_replay(args: argparse.Namespace) -> None:
     from imle_gym.demos.replay import replay
 
     ds = demos.load(args.file)
+    if args.render and not args.video:
+        args.video = f"replay_demo{args.demo}.mp4"
     report = replay(ds, args.demo, render=bool(args.video))
     print(f"{report.demo}: {report.steps} steps, max state error {report.max_state_error:.3g}, "
           f"recorded success {report.recorded_success}, replayed success "
@@ -332,6 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--demo", type=int, default=0, help="index of the demo to replay")
     p.add_argument("--video", help="write an mp4 of the replay here")
+    p.add_argument("--render", action="store_true",
+                   help="render the replay to --video (default replay_demo<N>.mp4)")
     p.set_defaults(func=cmd_replay)
     return parser
 
