@@ -59,6 +59,10 @@ def test_seed_reproduces_and_grippers_do_not_carry_over():
     other, _ = env.reset(seed=8)
     assert not np.array_equal(first, other)
     env.close()
+    # A fresh instance is the same env (robosuite sizes the cube when it builds the model).
+    fresh = imle_gym.make("imle/Lift-v0")
+    np.testing.assert_array_equal(fresh.reset(seed=7)[0], first)
+    fresh.close()
 
 
 def test_bad_actions_and_states_are_refused():

@@ -124,6 +124,10 @@ class RobomimicEnv(gym.Env):
             use_object_obs=True, camera_names=list(self.task.cameras),
             camera_heights=self.camera_size, camera_widths=self.camera_size,
             ignore_done=True, horizon=self.task.horizon, hard_reset=False)
+        # robosuite draws model sizes (Lift's cube) from env.rng while building the model;
+        # seeding it makes every instance the same env, so a reset seed reproduces across
+        # processes (reset() reseeds the same generator for each episode).
+        kwargs.setdefault("seed", 0)
         env_class = suite.environments.base.REGISTERED_ENVS[self.task.robosuite_name]
         # Subclasses such as PickPlaceCan take **kwargs: accept what any base class names.
         accepted = {name for cls in env_class.__mro__ if "__init__" in vars(cls)
@@ -164,6 +168,14 @@ class RobomimicEnv(gym.Env):
         the sign of its command, so 0 holds it)."""
         return np.zeros(self.action_space.shape, np.float32)
 
+    def _refresh_controllers(self) -> None:
+        """With lite physics the arm controllers cache kinematics between steps: refresh
+        them from the current state, or the first step acts on the previous one."""
+        for robot in self._env.robots:
+            for controller in robot.composite_controller.part_controllers.values():
+                controller.update(force=True)
+                controller.reset_goal()
+
     def _reset_grippers(self) -> None:
         """robosuite keeps each gripper's command in the gripper model and never resets
         it without a hard reset; zero it, so an episode does not inherit the last one's."""
@@ -186,6 +198,7 @@ class RobomimicEnv(gym.Env):
             self._env.reset_from_xml_string(self._env.edit_model_xml(model_file))
         raw = self._env.reset()
         self._reset_grippers()
+        self._refresh_controllers()
         state = (options or {}).get("reset_to_state")
         if state is not None:
             raw = self.reset_to_state(state)
@@ -204,12 +217,7 @@ class RobomimicEnv(gym.Env):
         self._env.sim.set_state_from_flattened(state)
         self._env.sim.forward()
         self._reset_grippers()
-        # With lite physics the arm controllers cache kinematics between steps: refresh
-        # them from the restored state, or the first step acts on the old one.
-        for robot in self._env.robots:
-            for controller in robot.composite_controller.part_controllers.values():
-                controller.update(force=True)
-                controller.reset_goal()
+        self._refresh_controllers()
         return self._env._get_observations(force_update=True)
 
     def get_state(self) -> np.ndarray:
