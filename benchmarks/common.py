@@ -45,3 +45,18 @@ def run_python(code: str, env: dict | None = None) -> str:
     """Run code in a fresh interpreter (isolates installs and memory high-water marks)."""
     return subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                           text=True, env=env).stdout
+
+
+def finish_plot(fig, ax, path: Path, xlabel: str, ylabel: str, ylim: tuple[float, float],
+                legend_size: int, dpi: int) -> None:
+    """Label, grid and legend the summary axis, then save and close the figure."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(*ylim)
+    ax.legend(fontsize=legend_size)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)

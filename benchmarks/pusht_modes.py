@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import machine, markdown_table, write_results
+from common import finish_plot, machine, markdown_table, write_results
 
 import imle_gym
 from imle_agents import AGENTS
@@ -189,14 +189,7 @@ def plot(path: Path, starts: np.ndarray, runs: dict, split: dict) -> None:
     for name, per in split.items():
         style = "k--" if name.startswith("demos") else "-o"
         ax.plot(starts, [p["left"] for p in per], style, label=name, ms=3)
-    ax.set_xlabel("start x")
-    ax.set_ylabel("share going left")
-    ax.set_ylim(-0.05, 1.05)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    finish_plot(fig, ax, path, "start x", "share going left", (-0.05, 1.05), 7, 100)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import machine, markdown_table, write_results
+from common import finish_plot, machine, markdown_table, write_results
 
 import imle_gym
 from imle_agents import AGENTS
@@ -153,14 +153,8 @@ def plot(path: Path, summary: dict, sizes: list[int], n_total: int, target: floa
         ax.plot(fractions, means, "-o", ms=4, label=name)
         ax.fill_between(fractions, means - stds, means + stds, alpha=0.2)
     ax.axhline(target, color="k", lw=0.8, ls="--")
-    ax.set_xlabel(f"fraction of the {n_total} demos")
-    ax.set_ylabel("max evaluation score")
-    ax.set_ylim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    finish_plot(fig, ax, path, f"fraction of the {n_total} demos", "max evaluation score",
+                (0, 1), 8, 120)
 
 
 if __name__ == "__main__":

@@ -62,19 +62,12 @@ class DemoDataset(Sequence):
     @property
     def env_id(self) -> str | None:
         """The Gymnasium id to evaluate in (``imle/Lift-v0`` for robosuite's ``Lift``)."""
-        name = self.env_meta.get("env_name")
-        if self.is_robosuite and name:
-            from imle_gym.envs.robomimic.tasks import task_for
-
-            return task_for(name).env_id
-        return name
+        return gym_env_of(self.env_meta)[0]
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments for ``imle_gym.make(env_id)``: a robosuite file's arguments
-        travel whole as ``robosuite_kwargs``."""
-        kwargs = dict(self.env_meta.get("env_kwargs") or {})
-        return {"robosuite_kwargs": kwargs} if self.is_robosuite else kwargs
+        """Keyword arguments for ``imle_gym.make(env_id)``."""
+        return gym_env_of(self.env_meta)[1]
 
     @property
     def obs_keys(self) -> list[str]:
@@ -172,6 +165,19 @@ class DemoDataset(Sequence):
             "success_rate": self.success_rate,
             "masks": {k: len(v) for k, v in self.masks.items()},
         }
+
+
+def gym_env_of(env_meta: dict[str, Any]) -> tuple[str | None, dict[str, Any]]:
+    """(env id, make kwargs) for a file's ``env_args``. A robosuite-type file (robomimic's
+    own) names robosuite's task, mapped to our id, and its robosuite arguments travel
+    whole as ``robosuite_kwargs``."""
+    name = env_meta.get("env_name")
+    kwargs = dict(env_meta.get("env_kwargs") or {})
+    if env_meta.get("type") == store.ROBOSUITE_TYPE and name:
+        from imle_gym.envs.robomimic.tasks import task_for
+
+        return task_for(name).env_id, {"robosuite_kwargs": kwargs}
+    return name, kwargs
 
 
 def random_valid_indices(n: int, valid_fraction: float, seed: int = 0) -> list[int]:

@@ -164,10 +164,16 @@ def read_meta(path: str | os.PathLike) -> dict[str, Any]:
     """Only the ``env_args`` of a demo file (no episodes are read)."""
     path = Path(path)
     with _open(path) as f:
-        if "data" not in f:
-            raise DemoFileError(f"{path} has no 'data' group, so it is not a robomimic-layout "
-                                f"demo file (top-level keys: {sorted(f.keys())})")
-        return read_env_meta(f["data"], path)
+        return read_env_meta(_data_group(f, path), path)
+
+
+def _data_group(f: h5py.File, path: Path) -> h5py.Group:
+    if "data" not in f:
+        raise DemoFileError(
+            f"{path} has no 'data' group, so it is not a robomimic-layout demo file "
+            f"(top-level keys: {sorted(f.keys())})"
+        )
+    return f["data"]
 
 
 def _read_episode(group: h5py.Group, name: str, obs_keys, path: Path) -> Episode:
@@ -220,12 +226,7 @@ def read(path: str | os.PathLike, filter_key: str | None = None, obs_keys=None):
     """Read a file into ``(episodes, env_meta, masks)``; see :func:`imle_gym.demos.load`."""
     path = Path(path)
     with _open(path) as f:
-        if "data" not in f:
-            raise DemoFileError(
-                f"{path} has no 'data' group, so it is not a robomimic-layout demo file "
-                f"(top-level keys: {sorted(f.keys())})"
-            )
-        data = f["data"]
+        data = _data_group(f, path)
         env_meta = read_env_meta(data, path)
         masks = {}
         if "mask" in f:

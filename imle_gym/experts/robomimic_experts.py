@@ -42,6 +42,9 @@ class StagedExpert:
     gripper) and whether it is done; subclasses define ``stages`` and ``plan``."""
 
     stages: tuple[str, ...] = ()
+    approach_tol = 0.004  # xy distance over the grasp point that ends the approach
+    descend_tol = 0.008  # distance to the grasp point that ends the descent
+    stall_dz: float | None = None  # a descent stalled this close in z also ends it
 
     def __init__(self) -> None:
         self.rng = np.random.default_rng(0)
@@ -86,6 +89,26 @@ class StagedExpert:
         turn = np.clip(tf.quat2axisangle(tf.mat2quat(err)) / ROT_SCALE * self.gain, -1, 1)
         return np.concatenate([move, turn, [gripper]]).astype(np.float32)
 
+    def grasp_target(self, view) -> tuple[np.ndarray, np.ndarray]:
+        """Where (position) and how (rotation) to grip the object now."""
+        raise NotImplementedError
+
+    def approach(self, view, eef, rot):
+        point, self.grasp_rot = self.grasp_target(view)
+        target = point + np.r_[0.0, 0.0, self.hover]
+        return target, self.grasp_rot, OPEN, self.near(eef[:2], target[:2], self.approach_tol) \
+            and self.aligned(rot, self.grasp_rot)
+
+    def descend(self, view, eef, rot):
+        target = self.grasp_target(view)[0] + np.r_[0.0, 0.0, self.depth]
+        stalled = self.stall_dz is not None and self.timer > 25 and \
+            abs(eef[2] - target[2]) < self.stall_dz
+        return target, self.grasp_rot, OPEN, self.near(eef, target, self.descend_tol) or stalled
+
+    def grasp(self, view, eef, rot):
+        target = self.grasp_target(view)[0] + np.r_[0.0, 0.0, self.depth]
+        return target, self.grasp_rot, CLOSE, self.squeezed(view)
+
     def grasp_rotation(self, object_yaw: float, symmetry: float) -> np.ndarray:
         """The home (pointing down) orientation turned about z onto ``object_yaw`` modulo
         ``symmetry``, taking the episode's choice among the two nearest grasps."""
@@ -116,6 +139,7 @@ class LiftExpert(StagedExpert):
     """Lift: turn onto one of the cube's two grasp axes, descend, close, lift."""
 
     stages = ("approach", "descend", "grasp", "lift")
+    approach_tol = 0.01
 
     def plan(self) -> None:
         self.alternate_grasp = bool(self.rng.random() < 0.5)
@@ -126,31 +150,15 @@ class LiftExpert(StagedExpert):
         self.squeeze = int(self.rng.integers(6, 11))
         self.lift_height = float(self.rng.uniform(0.10, 0.18))
 
-    def _cube(self, view):
+    def grasp_target(self, view):
         tf = _transforms()
-        pos = np.asarray(view.obs["cube_pos"], float)
+        cube = np.asarray(view.obs["cube_pos"], float)
         yaw = yaw_of(tf.quat2mat(np.asarray(view.obs["cube_quat"], float)))
-        return pos, self.grasp_rotation(yaw, np.pi / 2)
-
-    def approach(self, view, eef, rot):
-        cube, grasp = self._cube(view)
-        self.grasp_rot = grasp
-        target = cube + np.r_[self.offset, self.hover]
-        return target, grasp, OPEN, self.near(eef[:2], target[:2], 0.01) and self.aligned(rot,
-                                                                                        grasp)
-
-    def descend(self, view, eef, rot):
-        cube, _ = self._cube(view)
-        target = cube + np.r_[self.offset, self.depth]
-        return target, self.grasp_rot, OPEN, self.near(eef, target, 0.008)
-
-    def grasp(self, view, eef, rot):
-        cube, _ = self._cube(view)
-        self.lift_target = np.r_[eef[:2], eef[2] + self.lift_height]
-        return cube + np.r_[self.offset, self.depth], self.grasp_rot, CLOSE, \
-            self.squeezed(view)
+        return cube + np.r_[self.offset, 0.0], self.grasp_rotation(yaw, np.pi / 2)
 
     def lift(self, view, eef, rot):
+        if self.timer == 0:  # straight up from where the grasp closed
+            self.lift_target = np.r_[eef[:2], eef[2] + self.lift_height]
         return self.lift_target, self.grasp_rot, CLOSE, False
 
 
@@ -159,6 +167,7 @@ class CanExpert(StagedExpert):
     compartment of the right bin (straight, or out along y first), lower and let go."""
 
     stages = ("approach", "descend", "grasp", "lift", "carry", "lower", "release")
+    stall_dz = 0.03
 
     def plan(self) -> None:
         self.alternate_grasp = False
@@ -181,20 +190,8 @@ class CanExpert(StagedExpert):
         env = view.env
         return env.target_bin_placements[env.object_to_id["can"]][:2] + self.drop_offset
 
-    def approach(self, view, eef, rot):
-        self.grasp_rot = rot_z(self.turn) @ self.home
-        target = self._can(view) + np.r_[self.offset, self.hover]
-        return target, self.grasp_rot, OPEN, self.near(eef[:2], target[:2], 0.004) and \
-            self.aligned(rot, self.grasp_rot)
-
-    def descend(self, view, eef, rot):
-        target = self._can(view) + np.r_[self.offset, self.depth]
-        stalled = self.timer > 25 and abs(eef[2] - target[2]) < 0.03
-        return target, self.grasp_rot, OPEN, self.near(eef, target, 0.008) or stalled
-
-    def grasp(self, view, eef, rot):
-        return self._can(view) + np.r_[self.offset, self.depth], self.grasp_rot, CLOSE, \
-            self.squeezed(view)
+    def grasp_target(self, view):
+        return self._can(view) + np.r_[self.offset, 0.0], rot_z(self.turn) @ self.home
 
     def lift(self, view, eef, rot):
         target = np.r_[eef[:2], self.carry_z]
@@ -224,6 +221,7 @@ class SquareExpert(StagedExpert):
 
     stages = ("approach", "descend", "grasp", "lift", "carry", "lower", "release")
     HANDLE = 0.054  # handle site from the nut's centre, along the nut's x axis
+    descend_tol, stall_dz = 0.006, 0.02
 
     def plan(self) -> None:
         self.alternate_grasp = False
@@ -246,23 +244,9 @@ class SquareExpert(StagedExpert):
         pos, axis, yaw = self._nut(view)
         return pos + (self.HANDLE + self.along) * axis, yaw
 
-    def approach(self, view, eef, rot):
+    def grasp_target(self, view):
         handle, yaw = self._handle(view)
-        self.grasp_rot = self.grasp_rotation(yaw + np.pi / 2, np.pi)  # fingers across the bar
-        target = handle + np.r_[0.0, 0.0, self.hover]
-        return target, self.grasp_rot, OPEN, self.near(eef[:2], target[:2], 0.004) and \
-            self.aligned(rot, self.grasp_rot)
-
-    def descend(self, view, eef, rot):
-        handle, _ = self._handle(view)
-        target = handle + np.r_[0.0, 0.0, self.depth]
-        stalled = self.timer > 25 and abs(eef[2] - target[2]) < 0.02
-        return target, self.grasp_rot, OPEN, self.near(eef, target, 0.006) or stalled
-
-    def grasp(self, view, eef, rot):
-        handle, _ = self._handle(view)
-        return handle + np.r_[0.0, 0.0, self.depth], self.grasp_rot, CLOSE, \
-            self.squeezed(view)
+        return handle, self.grasp_rotation(yaw + np.pi / 2, np.pi)  # fingers across the bar
 
     def holding(self, view, eef) -> bool:
         handle, _ = self._handle(view)

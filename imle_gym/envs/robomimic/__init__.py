@@ -20,14 +20,12 @@ def make_from_demo_file(path: str | os.PathLike, **overrides):
     """
     import imle_gym
     from imle_gym.demos import store
+    from imle_gym.demos.dataset import gym_env_of
 
-    meta = store.read_meta(path)
-    if meta.get("type") == store.ROBOSUITE_TYPE:
-        return imle_gym.make(task_for(meta["env_name"]).env_id,
-                             robosuite_kwargs=meta.get("env_kwargs"), **overrides)
-    if not meta.get("env_name"):
+    env_id, kwargs = gym_env_of(store.read_meta(path))
+    if not env_id:
         raise ValueError(f"{path} names no env in data.attrs['env_args']")
-    return imle_gym.make(meta["env_name"], **{**meta.get("env_kwargs", {}), **overrides})
+    return imle_gym.make(env_id, **{**kwargs, **overrides})
 
 
 def __getattr__(name: str):
