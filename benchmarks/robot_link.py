@@ -10,7 +10,8 @@ observation, a 7-value action), the client is ``imle/RealRobot-v0``. Reported:
 - real time at 10 Hz: step round trip (includes waiting for the next tick, so about
   half a period on average), observation age when it reaches the client, tick jitter;
 - the highest real-time rate the link holds: rates are raised until the client gets
-  fewer than 95% of the ticks or the tick jitter p99 passes 20% of the period.
+  fewer than 95% of the ticks or the tick jitter p99 passes 20% of the period;
+- fault latencies: the watchdog past its timeout, and the error of a dead server.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from common import machine, markdown_table, write_results
 from gymnasium import spaces
 
 from imle_gym.envs.real_robot import RealRobotEnv
-from imle_gym.real import RobotConnectionError, RobotDriver
+from imle_gym.real import RobotClient, RobotConnectionError, RobotDriver
 
 TOKEN = "benchmark-token-" + os.urandom(4).hex()
 
@@ -72,10 +73,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(rate: float | None) -> tuple[subprocess.Popen, RealRobotEnv]:
+def start_server(rate: float | None,
+                 watchdog_s: float = 2.0) -> tuple[subprocess.Popen, RealRobotEnv]:
     port = free_port()
     args = [sys.executable, "-m", "imle_agents.cli", "serve", "--bind", f"127.0.0.1:{port}",
-            "--driver", "robot_link:TwoCameraDriver", "--watchdog", "2",
+            "--driver", "robot_link:TwoCameraDriver", "--watchdog", str(watchdog_s),
             "--driver-kwargs", json.dumps({"control_hz": rate or 10.0})]
     if rate is None:
         args.append("--lockstep")
@@ -120,6 +122,47 @@ def run(rate: float | None, steps: int) -> dict:
             "jitter_ms_p99": status["jitter_ms_p99"]}
 
 
+def fault_latencies(repeats: int) -> dict:
+    """How soon the link reacts to a dead peer (the figures the tests do not time):
+
+    - watchdog: a controlling client stops sending mid-episode (its commands cease, as
+      when its process is killed); seconds until the server holds the robot, past the
+      ``--watchdog`` timeout of 0.3 s (a second client polls ``status``);
+    - dead server: the server is killed with SIGKILL; seconds until the client's next
+      step raises ``RobotConnectionError`` with ``timeout_s`` = 1 s.
+    """
+    watchdog, dead = [], []
+    for _ in range(repeats):
+        proc, env = start_server(10.0, watchdog_s=0.3)
+        try:
+            port = env.client.endpoint.rsplit(":", 1)[1]
+            env.reset()
+            for _ in range(3):
+                env.step(np.zeros(7, np.float32))
+            stopped = time.monotonic()  # no command from here on
+            observer = RobotClient(f"127.0.0.1:{port}", TOKEN, timeout_s=1.0)  # status only
+            while observer.request("status").fields["watchdog_trips"] == 0:
+                if time.monotonic() - stopped > 10:
+                    raise RuntimeError("the watchdog never tripped")
+                time.sleep(0.005)
+            watchdog.append(time.monotonic() - stopped - 0.3)
+            observer.close()
+            env.reset()
+            proc.kill()
+            proc.wait()
+            start = time.monotonic()
+            try:
+                env.step(np.zeros(7, np.float32))
+            except RobotConnectionError:
+                dead.append(time.monotonic() - start)
+            env.close()
+        finally:
+            proc.kill()
+            proc.wait()
+    return {"watchdog_past_timeout_ms": [1000 * w for w in watchdog],
+            "dead_server_error_s": dead}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps per setting")
@@ -147,12 +190,18 @@ def main() -> None:
                      f"{r['jitter_ms_p99']:.2f}"])
     table = markdown_table(["setting", "steps/s", "step round trip ms p50 / p99",
                             "obs age ms p50 / p99", "tick jitter ms p99"], rows)
+    faults = fault_latencies(3 if args.quick else 10)
+    table += ("\n\nFaults: the watchdog held the robot "
+              f"{np.median(faults['watchdog_past_timeout_ms']):.0f} ms (median; max "
+              f"{max(faults['watchdog_past_timeout_ms']):.0f} ms) after its 0.3 s timeout; "
+              "a step after the server was killed raised RobotConnectionError after "
+              f"{np.median(faults['dead_server_error_s']):.2f} s (timeout_s = 1).")
     table += (f"\n\nHighest real-time rate held: {held:g} Hz. Two 96x96 RGB cameras + 7 "
               f"joints per observation, loopback, server in its own process; {steps} steps "
               f"per setting; {machine()['cpu']}, {machine()['date']}.")
     write_results(Path(args.out), "robot_link", table,
                   {"machine": machine(), "lockstep": lockstep, "real_time_10hz": at_10,
-                   "sweep": sweep, "highest_rate_held_hz": held})
+                   "sweep": sweep, "highest_rate_held_hz": held, "faults": faults})
 
 
 if __name__ == "__main__":

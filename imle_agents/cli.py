@@ -1,4 +1,5 @@
-"""The ``imle`` command: ``imle demo | collect | info | replay | train | eval``.
+"""The imle command: train, evaluate and benchmark policies, collect, inspect and
+replay demos, and serve or record from robots.
 
 Each subcommand is a thin shell over a library function, so everything it does is also
 available from Python.
@@ -123,7 +124,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     out.mkdir(parents=True, exist_ok=True)
     agent.save(checkpoint)
     (out / "train_log.json").write_text(json.dumps(agent.logs, indent=2))
-    plot_training(out / "training_curve.png", agent.logs)
+    plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
     print(f"{agent.num_steps} steps; checkpoint {checkpoint}")
 
 
@@ -168,9 +169,7 @@ def cmd_bench(args: argparse.Namespace, extra: list[str]) -> None:
 
     script = BENCHMARKS / f"{args.suite.replace('-', '_')}.py"
     if not script.exists():
-        suites = sorted(p.stem.replace("_", "-") for p in BENCHMARKS.glob("*.py")
-                        if p.stem != "common")
-        raise SystemExit(f"no benchmark suite {args.suite!r}; suites: {suites} "
+        raise SystemExit(f"no benchmark suite {args.suite!r}; suites: {bench_suites()} "
                          "(benchmarks/ ships with the source tree)")
     sys.path.insert(0, str(BENCHMARKS))
     sys.argv = [str(script), *extra]
@@ -198,6 +197,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
 def cmd_record(args: argparse.Namespace) -> None:
     from imle_gym.demos.store import DemoWriter
     from imle_gym.envs.real_robot import RealRobotEnv
+    from imle_gym.errors import InvalidInput
     from imle_gym.real.record import ExpertTeleop, MouseTeleop, record
 
     if Path(args.out).exists() and not args.overwrite:
@@ -206,7 +206,7 @@ def cmd_record(args: argparse.Namespace) -> None:
     try:
         info = env.server_info
         if args.teleop == "expert" and not info.get("env_id"):
-            raise ValueError("--teleop expert needs a sim driver (the server names no env)")
+            raise InvalidInput("--teleop expert needs a sim driver (the server names no env)")
         teleop = ExpertTeleop(info["env_id"]) if args.teleop == "expert" else MouseTeleop(env)
         # A sim's demos name the sim, so they train and evaluate without the server.
         env_id = info.get("env_id") or "imle/RealRobot-v0"
@@ -236,9 +236,16 @@ def cmd_record(args: argparse.Namespace) -> None:
     print(f"kept {kept} of {len(summaries)} episodes -> {args.out}")
 
 
+def bench_suites() -> list[str]:
+    """The suite names ``imle bench`` takes (the scripts in benchmarks/)."""
+    return sorted(p.stem.replace("_", "-") for p in BENCHMARKS.glob("*.py")
+                  if p.stem != "common")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="imle", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(prog="imle", description=" ".join(
+        __doc__.split("\n\n")[0].split()))
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("demo", help="the main job: train IMLE on Push-T demos, evaluate, report")
     p.add_argument("--out", default="results/demo", help="report folder")
@@ -279,9 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the result as JSON here")
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("bench", help="run a benchmark suite from benchmarks/ (speed, modes, "
-                       "env-speed, train-step); its own flags follow")
-    p.add_argument("suite")
+    p = sub.add_parser("bench", help="run a benchmark suite ("
+                       + ", ".join(bench_suites()) + "); its own flags follow")
+    p.add_argument("suite", help=" | ".join(bench_suites()))
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("collect", help="record scripted-expert demos into an HDF5 file")
@@ -340,6 +347,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions that mean the user's input is wrong (printed as one line); any other
+    exception is a bug and keeps its traceback."""
+    import gymnasium
+
+    from imle_gym.errors import InputError
+
+    link = sys.modules.get("imle_gym.real.client")  # loaded only by the robot commands
+    robot = (link.RobotConnectionError, link.RobotRefused) if link else ()
+    return (InputError, FileNotFoundError, FileExistsError, IsADirectoryError,
+            gymnasium.error.Error, *robot)
+
+
 def main(argv: list[str] | None = None) -> None:
     args, extra = build_parser().parse_known_args(argv)
     if extra and args.command != "bench":
@@ -350,10 +370,7 @@ def main(argv: list[str] | None = None) -> None:
         else:
             args.func(args)
     except Exception as err:
-        link = sys.modules.get("imle_gym.real.client")  # loaded only by the robot commands
-        expected = (FileNotFoundError, FileExistsError, KeyError, ValueError, TypeError,
-                    ConnectionError, *((link.RobotRefused,) if link else ()))
-        if not isinstance(err, expected):
+        if not isinstance(err, _user_errors()):
             raise
         print(f"imle {args.command}: error: {err}", file=sys.stderr)
         raise SystemExit(2) from err

@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.context import EnvContext
+from imle_gym.errors import InvalidInput
 
 
 @dataclass
@@ -31,12 +32,12 @@ class DiffusionConfig(AgentConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.sampler not in ("ddpm", "ddim"):
-            raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {self.sampler!r}")
+            raise InvalidInput(f"sampler must be 'ddpm' or 'ddim', got {self.sampler!r}")
         if self.sampler == "ddpm" and self.n_inference_steps != self.n_train_steps:
-            raise ValueError("DDPM denoises every training step: set n_inference_steps = "
-                             f"n_train_steps ({self.n_train_steps}) or use sampler='ddim'")
+            raise InvalidInput("DDPM denoises every training step: set n_inference_steps = "
+                               f"n_train_steps ({self.n_train_steps}) or use sampler='ddim'")
         if not 1 <= self.n_inference_steps <= self.n_train_steps:
-            raise ValueError("n_inference_steps must be in 1..n_train_steps")
+            raise InvalidInput("n_inference_steps must be in 1..n_train_steps")
 
 
 def squared_cosine_alphas_cumprod(n_steps: int, s: float = 0.008) -> torch.Tensor:
@@ -51,6 +52,7 @@ class DiffusionAgent(BaseAgent):
     """Diffusion Policy (DDPM, 100 steps by default) with IMLEAgent's API and backbone."""
 
     config_class = DiffusionConfig
+    loss_name = "DDPM noise-prediction MSE"
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)

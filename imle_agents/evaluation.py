@@ -15,6 +15,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import imle_gym
+from imle_gym.errors import InvalidInput
 
 
 @dataclass
@@ -61,7 +62,7 @@ def evaluate(
     """
     env_id = env_id or agent.env_id
     if env_id is None:
-        raise ValueError("the agent knows no env id: pass env_id=...")
+        raise InvalidInput("the agent knows no env id: pass env_id=...")
     kwargs = dict(agent.env_kwargs if env_kwargs is None else env_kwargs)
     if record_episodes:
         kwargs["render_mode"] = "rgb_array"

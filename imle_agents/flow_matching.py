@@ -9,6 +9,7 @@ import torch.nn.functional as F
 
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
+from imle_gym.errors import InvalidInput
 
 TIME_SCALE = 100.0  # t in [0, 1] is embedded as t * 100, like a diffusion step index
 
@@ -23,13 +24,14 @@ class FlowMatchingConfig(AgentConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.n_inference_steps < 1:
-            raise ValueError("n_inference_steps must be at least 1")
+            raise InvalidInput("n_inference_steps must be at least 1")
 
 
 class FlowMatchingAgent(BaseAgent):
     """Flow Matching (x_t = t x1 + (1 - t) x0, target x1 - x0) with IMLEAgent's API."""
 
     config_class = FlowMatchingConfig
+    loss_name = "flow-matching velocity MSE"
 
     def _loss(self, cond, actions, model=None):
         model = model if model is not None else self.model

@@ -4,7 +4,7 @@ The policy is ``chunk = G(z, features(observations))`` with ``z ~ N(0, I)`` shap
 the chunk. Training pulls, for every demonstrated chunk, the nearest of ``m`` generated
 candidates toward it, ignoring candidates already closer than ``epsilon`` (rejection
 sampling), so every demonstrated mode keeps a generated sample nearby and none is
-averaged away. Inference is a single forward pass (see ``shared/method.md``).
+averaged away. Inference is a single forward pass (see docs/method.md).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from torch import nn
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.context import EnvContext
+from imle_gym.errors import InvalidInput
 
 Generator = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -37,9 +38,9 @@ class IMLEConfig(AgentConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.n_samples < 1 or self.n_candidates < 1 or self.reset_period < 1:
-            raise ValueError("n_samples, n_candidates and reset_period must be at least 1")
+            raise InvalidInput("n_samples, n_candidates and reset_period must be at least 1")
         if self.epsilon < 0:
-            raise ValueError(f"epsilon must be >= 0, got {self.epsilon}")
+            raise InvalidInput(f"epsilon must be >= 0, got {self.epsilon}")
 
 
 def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
@@ -108,6 +109,7 @@ class IMLEAgent(BaseAgent):
     """
 
     config_class = IMLEConfig
+    loss_name = "RS-IMLE loss (normalised L2)"
 
     def _loss(self, cond, actions, model: nn.ModuleDict | None = None):
         model = model if model is not None else self.model

@@ -42,7 +42,9 @@ def write_video(path: Path, clips: list[list[np.ndarray]], fps: int = 10) -> Pat
     return path
 
 
-def plot_training(path: Path, logs: list[dict]) -> Path:
+def plot_training(path: Path, logs: list[dict], loss_name: str = "training loss") -> Path:
+    """Train (and validation) loss against gradient step; ``loss_name`` labels the axis
+    (an agent's ``loss_name``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -54,7 +56,7 @@ def plot_training(path: Path, logs: list[dict]) -> Path:
     if any("valid_loss" in r for r in logs):
         ax.plot(steps, [r.get("valid_loss", np.nan) for r in logs], label="validation loss")
     ax.set_xlabel("gradient step")
-    ax.set_ylabel("RS-IMLE loss (normalised L2)")
+    ax.set_ylabel(loss_name)
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -165,7 +167,7 @@ def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11
     results["consistency"] = evaluate(agent, n_episodes=episodes)
     agent.config.consistency = False
     write_video(out / "rollouts.mp4", results["plain"].frames)
-    plot_training(out / "training_curve.png", agent.logs)
+    plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
     plot_pusht_modes(out / "modes.png", agent)
     metrics = write_report(out, agent, results, {"train_minutes": train_minutes,
                                                  "demos": str(demos_path)})

@@ -21,7 +21,8 @@ from gymnasium import spaces
 from torch import nn
 from tqdm.auto import tqdm
 
-from imle_agents.common.callbacks import EvalCallback, TimeLimitCallback, to_callback
+from imle_agents.common.budget import UNMEASURED, StepBudgetClock
+from imle_agents.common.callbacks import EvalCallback, to_callback
 from imle_agents.common.checkpoint import load_checkpoint, save_checkpoint
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.context import EnvContext, PolicyContext
@@ -30,6 +31,7 @@ from imle_agents.common.normalizer import MinMaxNormalizer, images_to_unit
 from imle_agents.nets import ConditionalUnet1D, MlpGenerator, ObsEncoder
 from imle_gym import demos as demo_store
 from imle_gym import spaces_json
+from imle_gym.errors import InvalidConfig, InvalidInput, MissingKey
 
 BOX_KEY = "obs"  # internal name of a Box observation
 
@@ -48,6 +50,8 @@ class BaseAgent:
     """Common base of :class:`IMLEAgent` and the baselines; not used directly."""
 
     config_class: type[AgentConfig] = AgentConfig
+    #: What the training loss is, for plots and logs.
+    loss_name = "training loss"
     #: Policy aliases as in SB3: which kind of observation space each one takes.
     policy_aliases = {"MlpPolicy": "vector", "CnnPolicy": "image", "MultiInputPolicy": "dict"}
 
@@ -83,9 +87,9 @@ class BaseAgent:
             if spec is not None:
                 self.env_id, self.env_kwargs = spec.id, dict(spec.kwargs or {})
         if observation_space is None or action_space is None:
-            raise ValueError("give an env, or both observation_space and action_space")
+            raise InvalidInput("give an env, or both observation_space and action_space")
         if not (isinstance(action_space, spaces.Box) and len(action_space.shape) == 1):
-            raise ValueError(f"actions must be a 1-D Box space, got {action_space}")
+            raise InvalidInput(f"actions must be a 1-D Box space, got {action_space}")
         self.policy = policy
         self._check_policy(policy, observation_space)
         self.observation_space, self.action_space = observation_space, action_space
@@ -113,8 +117,8 @@ class BaseAgent:
     # -- construction ------------------------------------------------------------------
     def _check_policy(self, policy: str, space: spaces.Space) -> None:
         if policy not in self.policy_aliases:
-            raise ValueError(f"unknown policy {policy!r}; choose one of "
-                             f"{list(self.policy_aliases)}")
+            raise InvalidInput(f"unknown policy {policy!r}; choose one of "
+                               f"{list(self.policy_aliases)}")
         kind = self.policy_aliases[policy]
         if isinstance(space, spaces.Dict):
             actual = "dict"
@@ -123,16 +127,16 @@ class BaseAgent:
         elif isinstance(space, spaces.Box) and len(space.shape) == 1:
             actual = "vector"
         else:
-            raise ValueError(f"unsupported observation space {space}: use a 1-D Box, an "
-                             "(H, W, C) uint8 image Box, or a Dict of those")
+            raise InvalidInput(f"unsupported observation space {space}: use a 1-D Box, an "
+                               "(H, W, C) uint8 image Box, or a Dict of those")
         if actual != kind:
             wanted = {v: k for k, v in self.policy_aliases.items()}[actual]
-            raise ValueError(f"{policy} expects {kind} observations but the space is {space}; "
-                             f"use {wanted!r}")
+            raise InvalidInput(f"{policy} expects {kind} observations but the space is {space}; "
+                               f"use {wanted!r}")
         if isinstance(space, spaces.Dict):
             for key, sub in space.spaces.items():
                 if not (_is_image(sub) or (isinstance(sub, spaces.Box) and len(sub.shape) == 1)):
-                    raise ValueError(f"Dict key {key!r} must be an image or a 1-D Box, got {sub}")
+                    raise InvalidInput(f"Dict key {key!r} must be an image or a 1-D Box, got {sub}")
 
     def _build_model(self) -> nn.ModuleDict:
         cfg = self.config
@@ -186,14 +190,15 @@ class BaseAgent:
             return demo_store.load(demos)
         if isinstance(demos, demo_store.DemoDataset):
             return demos
-        raise TypeError(f"demos must be a file path or a DemoDataset, got {type(demos).__name__}")
+        raise InvalidConfig("demos must be a file path or a DemoDataset, got "
+                            f"{type(demos).__name__}")
 
     def _match_demos(self, demos: demo_store.DemoDataset) -> None:
         """Map observation keys to demo keys and check shapes against the spaces."""
         ep = demos.episodes[0]
         if ep.actions.shape[1:] != self.action_space.shape:
-            raise ValueError(f"demo actions have shape {ep.actions.shape[1:]} but the agent's "
-                             f"action space has {self.action_space.shape}")
+            raise InvalidInput(f"demo actions have shape {ep.actions.shape[1:]} but the agent's "
+                               f"action space has {self.action_space.shape}")
         keys = {}
         for key, space in self.obs_spaces.items():
             if key == BOX_KEY:
@@ -202,7 +207,7 @@ class BaseAgent:
                 else:
                     candidates = [k for k, v in ep.obs.items() if v.shape[1:] == space.shape]
                 if len(candidates) != 1:
-                    raise ValueError(
+                    raise InvalidInput(
                         f"cannot tell which demo key holds the {space.shape} observation: "
                         f"candidates {candidates} among {demos.obs_keys}; pass obs_key=...")
                 keys[key] = candidates[0]
@@ -210,14 +215,14 @@ class BaseAgent:
                 keys[key] = key
             demo_key = keys[key]
             if demo_key not in ep.obs:
-                raise KeyError(f"demos have no observation key {demo_key!r}; they have "
-                               f"{demos.obs_keys}")
+                raise MissingKey(f"demos have no observation key {demo_key!r}; they have "
+                                 f"{demos.obs_keys}")
             if ep.obs[demo_key].shape[1:] != space.shape:
-                raise ValueError(f"demo observation {demo_key!r} has shape "
-                                 f"{ep.obs[demo_key].shape[1:]} but the space has {space.shape}")
+                raise InvalidInput(f"demo observation {demo_key!r} has shape "
+                                   f"{ep.obs[demo_key].shape[1:]} but the space has {space.shape}")
         if self.demo_keys and self.demo_keys != keys:
-            raise ValueError(f"these demos map to keys {keys}, the agent was trained on "
-                             f"{self.demo_keys}")
+            raise InvalidInput(f"these demos map to keys {keys}, the agent was trained on "
+                               f"{self.demo_keys}")
         self.demo_keys = keys
 
     def _fit_normalizers(self, train: demo_store.DemoDataset) -> None:
@@ -257,8 +262,10 @@ class BaseAgent:
         """Train on demos (a file path or a DemoDataset); returns self.
 
         Budgets count gradient steps: ``n_steps``, or ``n_epochs`` passes over the
-        training windows, or ``max_minutes`` of wall clock (the schedule is then sized
-        from the speed of the first steps). With several given, the first to end wins.
+        training windows, or ``max_minutes`` of wall clock. A time budget is spent whole:
+        the step count is re-estimated from the speed measured after warm-up as training
+        goes, so the LR schedule ends at the real last step (:mod:`~imle_agents.common.budget`).
+        With several given, the first to end wins.
         Training continues from ``num_steps`` (after :meth:`load`, from the checkpoint's
         optimiser, schedule and EMA). ``eval_env`` (an env id) with ``eval_freq`` scores
         the agent every ``eval_freq`` steps; ``agent.eval_callback`` then holds the scores
@@ -280,13 +287,13 @@ class BaseAgent:
         budgets = [b for b in (n_steps, None if n_epochs is None else
                                n_epochs * math.ceil(len(windows) / batch)) if b is not None]
         if not budgets and max_minutes is None:
-            raise ValueError("give a budget: n_steps, n_epochs or max_minutes")
-        planned = min(budgets) if budgets else None
+            raise InvalidInput("give a budget: n_steps, n_epochs or max_minutes")
+        step_budget = min(budgets) if budgets else None
+        clock = None if max_minutes is None else StepBudgetClock(max_minutes, step_budget)
+        planned = step_budget if clock is None else clock.planned
         start = self.num_steps
-        self.total_steps = start + (planned if planned is not None else 10**9)
+        self.total_steps = start + planned
         callbacks = [c for c in (to_callback(callback),) if c is not None]
-        if max_minutes is not None:
-            callbacks.append(TimeLimitCallback(max_minutes))
         if eval_env is not None and eval_freq > 0:
             self.eval_callback = EvalCallback(eval_env, eval_freq, n_eval_episodes,
                                               env_kwargs=self.env_kwargs)
@@ -296,12 +303,14 @@ class BaseAgent:
             cb.init_callback(self)
             cb.on_training_start(locals())
         writer = self._tensorboard_writer()
-        bar = tqdm(total=planned, desc=f"train {type(self).__name__}", unit="step",
-                   disable=not progress_bar)
+        bar = tqdm(total=planned if planned < UNMEASURED else None, unit="step",
+                   desc=f"train {type(self).__name__}", disable=not progress_bar)
         order, cursor = self._np_rng.permutation(len(windows)), 0
         t0, losses, step = time.perf_counter(), [], 0
+        if clock is not None:
+            clock.start(t0)
         try:
-            while planned is None or step < planned:
+            while step < planned:
                 if cursor + batch > len(order):
                     order, cursor = self._np_rng.permutation(len(windows)), 0
                 indices, cursor = order[cursor:cursor + batch], cursor + batch
@@ -309,12 +318,12 @@ class BaseAgent:
                 step += 1
                 if loss is not None:
                     losses.append(loss)
-                if planned is None and step == 20:  # size the schedule from measured speed
-                    per_step = (time.perf_counter() - t0) / step
-                    planned = max(step + 1, int(max_minutes * 60 / per_step))
-                    self.total_steps = start + planned
-                    bar.total = planned
-                    bar.refresh()
+                if clock is not None:  # keep the schedule ending where the time runs out
+                    planned = clock.update(step, time.perf_counter())
+                    if self.total_steps != start + planned:
+                        self.total_steps = start + planned
+                        bar.total = planned
+                        bar.refresh()
                 bar.update(1)
                 if step % log_interval == 0 or step == planned:
                     record = self._log(losses, valid_windows, t0)
@@ -363,10 +372,11 @@ class BaseAgent:
         """The objective's loss on held-out windows with the EMA weights (fixed draws)."""
         model = self.ema.averaged
         rng = np.random.default_rng(0)
-        state = torch.get_rng_state()
-        torch.manual_seed(0)
         values = []
-        try:
+        # Fixed draws; the training RNG of the CPU and of every CUDA device is restored after.
+        devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
+        with torch.random.fork_rng(devices=devices, device_type="cuda"):
+            torch.manual_seed(0)
             for _ in range(n_batches):
                 idx = rng.choice(len(windows), min(self.config.batch_size, len(windows)),
                                  replace=False)
@@ -377,8 +387,6 @@ class BaseAgent:
                 loss = self._loss(cond, actions, model=model)
                 if loss is not None:
                     values.append(float(loss))
-        finally:
-            torch.set_rng_state(state)
         return float(np.mean(values)) if values else float("nan")
 
     def _log(self, losses: list[float], valid_windows, t0: float) -> dict[str, float]:
@@ -412,11 +420,11 @@ class BaseAgent:
         """Observations keyed internally with a batch axis, and whether one was given."""
         if isinstance(self.observation_space, spaces.Dict):
             if not isinstance(obs, dict):
-                raise ValueError(f"expected a dict observation with keys "
-                                 f"{list(self.obs_spaces)}, got {type(obs).__name__}")
+                raise InvalidInput(f"expected a dict observation with keys "
+                                   f"{list(self.obs_spaces)}, got {type(obs).__name__}")
             missing = [k for k in self.obs_spaces if k not in obs]
             if missing:
-                raise ValueError(f"observation lacks key(s) {missing}")
+                raise InvalidInput(f"observation lacks key(s) {missing}")
             raw = {k: np.asarray(obs[k]) for k in self.obs_spaces}
         else:
             raw = {BOX_KEY: np.asarray(obs)}
@@ -428,13 +436,13 @@ class BaseAgent:
             elif value.shape[1:] == shape:
                 this = True
             else:
-                raise ValueError(f"observation {key!r} has shape {value.shape}; expected {shape} "
-                                 f"or a batch (n, *{shape})")
+                raise InvalidInput(f"observation {key!r} has shape {value.shape}; expected {shape} "
+                                   f"or a batch (n, *{shape})")
             if batched is not None and this != batched:
-                raise ValueError("some observation keys are batched and others are not")
+                raise InvalidInput("some observation keys are batched and others are not")
             batched = this
             if np.issubdtype(value.dtype, np.floating) and not np.all(np.isfinite(value)):
-                raise ValueError(f"observation {key!r} holds NaN or inf")
+                raise InvalidInput(f"observation {key!r} holds NaN or inf")
         if not batched:
             raw = {k: v[None] for k, v in raw.items()}
         return raw, bool(batched)
@@ -499,8 +507,8 @@ class BaseAgent:
             if value.shape == shape:
                 value = np.repeat(value[None], t_o, axis=0)
             elif value.shape != (t_o, *shape):
-                raise ValueError(f"observation {key!r} has shape {value.shape}; expected {shape} "
-                                 f"or a window ({t_o}, *{shape})")
+                raise InvalidInput(f"observation {key!r} has shape {value.shape}; expected {shape} "
+                                   f"or a window ({t_o}, *{shape})")
             out[key] = value[None]
         return out
 
@@ -513,8 +521,8 @@ class BaseAgent:
         self._require_trained()
         z = torch.as_tensor(np.asarray(z, dtype=np.float32), device=self.device)
         if z.ndim != 3 or tuple(z.shape[1:]) != self.chunk_shape:
-            raise ValueError(f"z must have shape (n, {self.chunk_shape[0]}, "
-                             f"{self.chunk_shape[1]}), got {tuple(z.shape)}")
+            raise InvalidInput(f"z must have shape (n, {self.chunk_shape[0]}, "
+                               f"{self.chunk_shape[1]}), got {tuple(z.shape)}")
         self.ema.averaged.eval()
         cond = self._condition(self.ema.averaged, self._window(observation))
         chunks = self._generate(self.ema.averaged, cond.expand(len(z), -1), z,
@@ -560,14 +568,14 @@ class BaseAgent:
         device = resolve_device(device)
         meta, tensors, optim = load_checkpoint(path, device)
         if meta.get("agent_class") != cls.__name__:
-            raise ValueError(f"{path} holds a {meta.get('agent_class')} checkpoint; load it "
-                             f"with {meta.get('agent_class')}.load, not {cls.__name__}.load")
+            raise InvalidInput(f"{path} holds a {meta.get('agent_class')} checkpoint; load it "
+                               f"with {meta.get('agent_class')}.load, not {cls.__name__}.load")
         obs_space = spaces_json.space_from_dict(meta["observation_space"])
         act_space = spaces_json.space_from_dict(meta["action_space"])
         if env is not None and (env.observation_space != obs_space or
                                 env.action_space != act_space):
-            raise ValueError(f"env spaces {env.observation_space}, {env.action_space} differ from "
-                             f"the checkpoint's {obs_space}, {act_space}")
+            raise InvalidInput(f"env spaces {env.observation_space}, {env.action_space} differ "
+                               f"from the checkpoint's {obs_space}, {act_space}")
         config = {**meta["config"], **overrides}
         agent = cls(meta["policy"], observation_space=obs_space, action_space=act_space,
                     seed=meta["seed"], device=device, **config)

@@ -24,6 +24,8 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from imle_gym.errors import InvalidInput
+
 FORMAT_VERSION = 1
 
 
@@ -57,8 +59,8 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
         with zipfile.ZipFile(path) as zf:
             names = set(zf.namelist())
             if "meta.json" not in names or "weights.safetensors" not in names:
-                raise ValueError(f"{path} is a zip but not an imle-policy checkpoint "
-                                 f"(it holds {sorted(names)[:5]})")
+                raise InvalidInput(f"{path} is a zip but not an imle-policy checkpoint "
+                                   f"(it holds {sorted(names)[:5]})")
             meta = json.loads(zf.read("meta.json"))
             tensors = st_load(zf.read("weights.safetensors"))
             optimizer_state = None
@@ -66,9 +68,9 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
                 optimizer_state = torch.load(io.BytesIO(zf.read("optimizer.pt")),
                                              map_location=device, weights_only=True)
     except zipfile.BadZipFile as err:
-        raise ValueError(f"{path} is not a checkpoint zip (corrupt or another format)") from err
+        raise InvalidInput(f"{path} is not a checkpoint zip (corrupt or another format)") from err
     version = meta.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise ValueError(f"{path} has checkpoint format {version}; this imle-policy reads up "
-                         f"to {FORMAT_VERSION}: upgrade imle-policy to load it")
+        raise InvalidInput(f"{path} has checkpoint format {version}; this imle-policy reads up "
+                           f"to {FORMAT_VERSION}: upgrade imle-policy to load it")
     return meta, {k: v.to(device) for k, v in tensors.items()}, optimizer_state

@@ -6,6 +6,8 @@ import dataclasses
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from imle_gym.errors import InvalidConfig, InvalidInput
+
 
 @dataclass
 class AgentConfig:
@@ -35,35 +37,35 @@ class AgentConfig:
         self.mlp_hidden = tuple(int(d) for d in self.mlp_hidden)
         for name in ("obs_horizon", "pred_horizon", "action_horizon", "batch_size"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise InvalidInput(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.backbone not in ("unet", "mlp"):
-            raise ValueError(f"backbone must be 'unet' or 'mlp', got {self.backbone!r}")
+            raise InvalidInput(f"backbone must be 'unet' or 'mlp', got {self.backbone!r}")
         last = self.obs_horizon - 1 + self.action_horizon
         if last > self.pred_horizon:
-            raise ValueError(
+            raise InvalidInput(
                 f"obs_horizon - 1 + action_horizon = {last} exceeds pred_horizon = "
                 f"{self.pred_horizon}: executed actions must lie inside the chunk"
             )
         if self.backbone == "unet":
             multiple = 2 ** (len(self.down_dims) - 1)
             if self.pred_horizon % multiple:
-                raise ValueError(
+                raise InvalidInput(
                     f"the UNet with down_dims={self.down_dims} needs pred_horizon divisible "
                     f"by {multiple}, got {self.pred_horizon}; change either, or use "
                     "backbone='mlp'"
                 )
         if not 0.0 < self.crop_fraction <= 1.0:
-            raise ValueError(f"crop_fraction must be in (0, 1], got {self.crop_fraction}")
+            raise InvalidInput(f"crop_fraction must be in (0, 1], got {self.crop_fraction}")
         if not 0.0 <= self.ema_decay < 1.0:
-            raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+            raise InvalidInput(f"ema_decay must be in [0, 1), got {self.ema_decay}")
 
     @classmethod
     def from_kwargs(cls, kwargs: dict[str, Any]):
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(kwargs) - known)
         if unknown:
-            raise TypeError(f"unknown config key(s) {unknown} for {cls.__name__}; "
-                            f"valid keys: {sorted(known)}")
+            raise InvalidConfig(f"unknown config key(s) {unknown} for {cls.__name__}; "
+                                f"valid keys: {sorted(known)}")
         return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:

@@ -11,6 +11,7 @@ import numpy as np
 
 from imle_gym.demos import store
 from imle_gym.demos.episode import Episode
+from imle_gym.errors import InvalidInput
 
 _RENDER_CACHE: dict[tuple, list[np.ndarray]] = {}
 
@@ -30,7 +31,7 @@ class DemoDataset(Sequence):
         path: Path | None = None,
     ) -> None:
         if not episodes:
-            raise ValueError("a DemoDataset needs at least one episode")
+            raise InvalidInput("a DemoDataset needs at least one episode")
         self.episodes = list(episodes)
         self.env_meta = env_meta or {"env_name": None, "type": None, "env_kwargs": {}}
         self.masks = masks or {}
@@ -90,7 +91,7 @@ class DemoDataset(Sequence):
     def subset(self, n_episodes: int, seed: int = 0) -> DemoDataset:
         """``n_episodes`` episodes drawn without replacement, the same for the same seed."""
         if not 1 <= n_episodes <= len(self):
-            raise ValueError(f"subset size must be in 1..{len(self)}, got {n_episodes}")
+            raise InvalidInput(f"subset size must be in 1..{len(self)}, got {n_episodes}")
         picked = np.random.default_rng(seed).choice(len(self), n_episodes, replace=False)
         return self._replace([self.episodes[i] for i in sorted(picked)])
 
@@ -118,7 +119,7 @@ class DemoDataset(Sequence):
     def make_env(self, **overrides):
         """Rebuild the env that recorded this file (``env_args``), with keyword overrides."""
         if not self.env_id:
-            raise ValueError("this demo file names no env in data.attrs['env_args']")
+            raise InvalidInput("this demo file names no env in data.attrs['env_args']")
         import imle_gym
 
         return imle_gym.make(self.env_id, **{**self.env_kwargs, **overrides})
@@ -127,7 +128,7 @@ class DemoDataset(Sequence):
         """A copy whose episodes also hold observations of ``obs_type``, re-rendered from
         ``states`` by the recording env. Results are cached per file and obs type."""
         if any(e.states is None for e in self.episodes):
-            raise ValueError("re-rendering needs 'states' in every demo; this file has none")
+            raise InvalidInput("re-rendering needs 'states' in every demo; this file has none")
         env = self.make_env(obs_type=obs_type)
         try:
             episodes = []

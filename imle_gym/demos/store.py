@@ -26,12 +26,13 @@ import h5py
 import numpy as np
 
 from imle_gym.demos.episode import Episode
+from imle_gym.errors import InvalidInput, MissingKey
 
 GYM_TYPE, ROBOSUITE_TYPE = 2, 1
 _DEMO_NAME = re.compile(r"^demo_(\d+)$")
 
 
-class DemoFileError(ValueError):
+class DemoFileError(InvalidInput):
     """A demo file that is missing, not HDF5, truncated, or not in robomimic's layout."""
 
 
@@ -185,7 +186,7 @@ def _read_episode(group: h5py.Group, name: str, obs_keys, path: Path) -> Episode
     keys = available if obs_keys is None else list(obs_keys)
     missing = [k for k in keys if k not in available]
     if missing:
-        raise KeyError(
+        raise MissingKey(
             f"{where}: no observation key(s) {missing}; the file has {available}"
             + (" (image keys can be re-rendered from states: see DemoDataset.render_obs)"
                if "states" in group else "")
@@ -235,7 +236,7 @@ def read(path: str | os.PathLike, filter_key: str | None = None, obs_keys=None):
                        key=demo_sort_key)
         if filter_key is not None:
             if filter_key not in masks:
-                raise KeyError(f"{path}: no mask {filter_key!r}; the file has {sorted(masks)}")
+                raise MissingKey(f"{path}: no mask {filter_key!r}; the file has {sorted(masks)}")
             wanted = set(masks[filter_key])
             names = [n for n in names if n in wanted]
         if not names:

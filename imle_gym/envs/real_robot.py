@@ -7,6 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from imle_gym.errors import InvalidInput
 from imle_gym.real import protocol
 from imle_gym.real.client import RobotClient
 from imle_gym.spaces_json import space_from_dict
@@ -37,7 +38,9 @@ class RealRobotEnv(gym.Env):
 
     Errors: :class:`~imle_gym.real.client.RobotConnectionError` when the server does not
     answer in time, :class:`~imle_gym.real.client.RobotRefused` with a ``code`` (``auth``,
-    ``busy``, ``estop``, ``bad_action``, ...) when it refuses.
+    ``preempted``, ``estop``, ``bad_action``, ...) when it refuses. A new env connecting
+    to the same server takes control over; this one's next request is then refused with
+    ``preempted`` (see docs/envs/real_robot.md).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -46,7 +49,7 @@ class RealRobotEnv(gym.Env):
                  token: str | None = None, timeout_s: float = 5.0,
                  render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; choose 'rgb_array' or None")
+            raise InvalidInput(f"unknown render_mode {render_mode!r}; choose 'rgb_array' or None")
         self.render_mode = render_mode
         self.client = RobotClient(address, token, timeout_s)
         try:
@@ -72,8 +75,8 @@ class RealRobotEnv(gym.Env):
     def step(self, action):
         action = np.asarray(action, dtype=self.action_space.dtype)
         if action.shape != self.action_space.shape:
-            raise ValueError(f"action has shape {action.shape}; this robot takes "
-                             f"{self.action_space.shape}")
+            raise InvalidInput(f"action has shape {action.shape}; this robot takes "
+                               f"{self.action_space.shape}")
         reply = self.client.request("step", arrays={"action": action})
         info = reply.fields["info"]
         self._steps += 1
@@ -88,8 +91,14 @@ class RealRobotEnv(gym.Env):
         return self.client.request("render").arrays.get("frame")
 
     def emergency_stop(self) -> None:
-        """Latch the server's emergency stop (cleared by the next ``reset``)."""
+        """Latch the server's emergency stop: the robot holds, and steps and resets are
+        refused (code ``estop``) until :meth:`clear_emergency_stop`. Any client may stop."""
         self.client.request("estop")
+
+    def clear_emergency_stop(self) -> None:
+        """Clear a latched emergency stop (logged on the server, with this client's name);
+        only the controlling client may. The robot moves again only after a ``reset``."""
+        self.client.request("clear_estop")
 
     def status(self) -> dict[str, Any]:
         """The server's counters: steps, refusals, watchdog trips, tick jitter."""

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import importlib
 
+from imle_gym.errors import MissingKey
+
 #: env id -> "module:Class" of its expert.
 EXPERTS = {
     "imle/PushT-v0": "imle_gym.experts.pusht_expert:PushTExpert",
@@ -27,7 +29,7 @@ def make_expert(env_id: str):
             hint = ("Train from robomimic's own demo file for this task instead (e.g. its "
                     "proficient-human low_dim file): imle train --demos FILE; the file sets "
                     "up the env.")
-        raise KeyError(
+        raise MissingKey(
             f"no scripted expert for {env_id!r}; experts exist for {sorted(EXPERTS)}. {hint}"
         )
     module, cls = EXPERTS[env_id].split(":")

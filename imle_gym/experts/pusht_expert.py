@@ -45,6 +45,7 @@ from imle_gym.envs.pusht.physics import (
     pose_to_world,
     t_polygon,
 )
+from imle_gym.errors import InvalidInput
 
 _GOAL_KEYPOINTS = pose_to_world(T_KEYPOINTS, GOAL_POSE)
 
@@ -95,7 +96,7 @@ class PushTExpert:
         self.side = int(self.rng.choice([-1, 1]))  # first push left (-1) or right (+1)
         if strategy is not None:
             if strategy not in ("left", "right"):
-                raise ValueError(f"strategy must be 'left' or 'right', got {strategy!r}")
+                raise InvalidInput(f"strategy must be 'left' or 'right', got {strategy!r}")
             self.side = -1 if strategy == "left" else 1
         self.first_push_done = False
         self._path: LineString | None = None

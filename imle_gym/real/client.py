@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import secrets
 import time
+import weakref
 
 import zmq
 
@@ -36,6 +37,10 @@ class RobotClient:
         self._token = protocol.resolve_token(token)
         self.timeout_s = float(timeout_s)
         self._ctx = zmq.Context()
+        # Destroyed when the client is collected or at interpreter exit, whichever is first:
+        # a context left to pyzmq's own finaliser at exit can block in zmq_ctx_term on a
+        # socket that outlives it, and the user's process then never exits.
+        self._finalizer = weakref.finalize(self, destroy_context, self._ctx)
         self._sock: zmq.Socket | None = None
         self._connect()
 
@@ -74,9 +79,10 @@ class RobotClient:
 
     def close(self) -> None:
         self._sock = None
-        self._ctx.destroy(linger=0)  # closes the socket too; never waits on unsent messages
+        self._finalizer()
 
-    def __del__(self) -> None:
-        ctx = getattr(self, "_ctx", None)
-        if ctx is not None and not ctx.closed:
-            ctx.destroy(linger=0)
+
+def destroy_context(ctx: zmq.Context) -> None:
+    """Close every socket of ``ctx`` without waiting on unsent messages, then end it."""
+    if not ctx.closed:
+        ctx.destroy(linger=0)

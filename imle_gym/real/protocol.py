@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from imle_gym.errors import InvalidConfig, InvalidInput
+
 PROTOCOL_VERSION = 1
 TOKEN_ENV = "IMLE_ROBOT_TOKEN"
 DEFAULT_PORT = 5555
@@ -43,19 +45,32 @@ _TAG_BYTES = 32
 
 
 class ProtocolError(ValueError):
-    """A message that is malformed, unauthenticated, replayed or of another version."""
+    """A message that is malformed, unauthenticated, replayed or of another version.
+
+    ``code`` names which (one of :data:`PROTOCOL_CODES`); the server sends it back as is.
+    """
+
+    def __init__(self, message: str, code: str = "malformed") -> None:
+        super().__init__(message)
+        if code not in PROTOCOL_CODES:
+            raise InvalidInput(f"unknown protocol error code {code!r}")
+        self.code = code
+
+
+#: Why a message was refused before it reached the server's logic.
+PROTOCOL_CODES = ("auth", "version", "replay", "clock", "malformed")
 
 
 def resolve_token(token: str | None) -> bytes:
     """The shared secret from the argument or ``$IMLE_ROBOT_TOKEN``; refuse to run without."""
     token = token if token else os.environ.get(TOKEN_ENV)
     if not token:
-        raise ValueError(
+        raise InvalidInput(
             f"no robot token: pass token=... (--token) or set ${TOKEN_ENV}, the same on the "
             "robot server and the policy machine; make one with "
             "python -c 'import secrets; print(secrets.token_hex(16))'")
     if len(token) < 8:
-        raise ValueError("the robot token is too short: use at least 8 characters")
+        raise InvalidInput("the robot token is too short: use at least 8 characters")
     return token.encode()
 
 
@@ -65,8 +80,8 @@ def parse_address(address: str, default_host: str = "127.0.0.1") -> str:
         return address
     host, _, port = address.rpartition(":")
     if not port.isdigit():
-        raise ValueError(f"robot address {address!r} must look like host:port, e.g. "
-                         f"127.0.0.1:{DEFAULT_PORT}")
+        raise InvalidInput(f"robot address {address!r} must look like host:port, e.g. "
+                           f"127.0.0.1:{DEFAULT_PORT}")
     return f"tcp://{host or default_host}:{port}"
 
 
@@ -97,8 +112,8 @@ def encode(token: bytes, kind: str, fields: dict[str, Any] | None = None,
     for name, value in (arrays or {}).items():
         value = np.ascontiguousarray(value)
         if value.dtype.name not in ALLOWED_DTYPES:
-            raise TypeError(f"array {name!r} has dtype {value.dtype}; the robot link carries "
-                            f"{ALLOWED_DTYPES}")
+            raise InvalidConfig(f"array {name!r} has dtype {value.dtype}; the robot link carries "
+                                f"{ALLOWED_DTYPES}")
         specs.append({"name": name, "dtype": value.dtype.name, "shape": list(value.shape)})
         buffers.append(value.tobytes())
     header = {"v": PROTOCOL_VERSION, "kind": kind, "nonce": nonce or secrets.token_hex(16),
@@ -115,7 +130,7 @@ def decode(token: bytes, frames: list[bytes], check_time: bool = True) -> Messag
     *body, tag = frames
     if len(tag) != _TAG_BYTES or not hmac.compare_digest(tag, _tag(token, body)):
         raise ProtocolError("authentication failed: the robot token differs between client "
-                            "and server, or the message was altered")
+                            "and server, or the message was altered", "auth")
     if len(body[0]) > MAX_HEADER_BYTES:
         raise ProtocolError(f"header of {len(body[0])} bytes is over {MAX_HEADER_BYTES}")
     try:
@@ -127,10 +142,10 @@ def decode(token: bytes, frames: list[bytes], check_time: bool = True) -> Messag
         raise ProtocolError(f"malformed header: {err}") from err
     if version != PROTOCOL_VERSION:
         raise ProtocolError(f"protocol version {version} is not this side's "
-                            f"{PROTOCOL_VERSION}: install the same imle-policy on both")
+                            f"{PROTOCOL_VERSION}: install the same imle-policy on both", "version")
     if check_time and abs(time.time() - sent) > MAX_CLOCK_SKEW_S:
         raise ProtocolError(f"message clock is {time.time() - sent:+.0f} s off; sync the "
-                            "clocks (NTP) of robot and policy machine")
+                            "clocks (NTP) of robot and policy machine", "clock")
     if len(specs) != len(body) - 1:
         raise ProtocolError(f"header lists {len(specs)} arrays but {len(body) - 1} came")
     arrays = {}
@@ -151,7 +166,11 @@ def decode(token: bytes, frames: list[bytes], check_time: bool = True) -> Messag
 
 
 class NonceCache:
-    """Nonces seen within the clock window; a repeat is a replay."""
+    """Nonces seen within the clock window; a repeat is a replay.
+
+    Entries age by the monotonic clock, so a step of the wall clock cannot empty the cache
+    early; a message older than the window is refused by its timestamp anyway.
+    """
 
     def __init__(self, size: int = 100_000) -> None:
         self.size = size
@@ -161,9 +180,10 @@ class NonceCache:
         if not nonce or len(nonce) > 64:
             raise ProtocolError("message nonce is missing or too long")
         if nonce in self._seen:
-            raise ProtocolError("replayed message: this nonce was already used")
-        self._seen[nonce] = time.time()
-        horizon = time.time() - 2 * MAX_CLOCK_SKEW_S
+            raise ProtocolError("replayed message: this nonce was already used", "replay")
+        now = time.monotonic()
+        self._seen[nonce] = now
+        horizon = now - 2 * MAX_CLOCK_SKEW_S
         while self._seen and (len(self._seen) > self.size
                               or next(iter(self._seen.values())) < horizon):
             self._seen.popitem(last=False)

@@ -1,9 +1,14 @@
 """``imle serve``: the control loop next to the robot, behind an authenticated socket.
 
 One thread owns the driver and a ZeroMQ ROUTER socket. Clients (``imle/RealRobot-v0``,
-``imle record``) send requests; one of them at a time holds control. Every command
-passes :class:`~imle_gym.real.safety.SafetyLimits`; a watchdog calls ``driver.hold()``
-when the controlling client goes quiet; an emergency stop latches until a reset.
+``imle record``) send requests; one of them at a time holds control, and a newly
+connecting client takes control over (the robot is held, the old client's next request
+is refused with ``preempted``). Every command passes
+:class:`~imle_gym.real.safety.SafetyLimits`; a watchdog calls ``driver.hold()`` when the
+controlling client goes quiet; an emergency stop latches until a controlling client
+clears it with an explicit, logged ``clear_estop`` request (a reset does not clear it).
+All timeouts run on the monotonic clock, so a step of the wall clock cannot trip or
+suppress them.
 
 Two timings:
 
@@ -18,6 +23,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import weakref
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -89,6 +95,12 @@ class RobotServer:
         self.stats = ServerStats()
         self._nonces = protocol.NonceCache()
         self._ctx = zmq.Context()
+        self._threads: list[threading.Thread] = []
+        # At interpreter exit (or when an unserved server is collected): stop the loop and
+        # end the context, rather than leave it to a finaliser that can block on sockets.
+        self._stop = threading.Event()
+        self._finalizer = weakref.finalize(self, _shut_down, self._stop, self._ctx,
+                                           self._threads)
         self._sock = self._ctx.socket(zmq.ROUTER)
         self._sock.setsockopt(zmq.MAXMSGSIZE, max_message_bytes)
         self._sock.setsockopt(zmq.LINGER, 0)
@@ -98,6 +110,8 @@ class RobotServer:
         else:
             self._sock.bind(self.endpoint)
         self.controller: bytes | None = None
+        self._last_controller: bytes | None = None
+        self._preempted: set[bytes] = set()  # clients whose control was taken over
         self._last_heard = 0.0
         self._last_command = 0.0
         self._previous: np.ndarray | None = None
@@ -106,7 +120,6 @@ class RobotServer:
         self._pending: list[tuple[bytes, str]] = []  # step replies due after the next tick
         self.estopped = False
         self.episode_over = True
-        self._stop = threading.Event()
 
     # -- loop ----------------------------------------------------------------------------
     def serve_forever(self) -> None:
@@ -148,6 +161,7 @@ class RobotServer:
     def start_thread(self) -> threading.Thread:
         """Serve in a daemon thread (tests, notebooks); returns the thread."""
         thread = threading.Thread(target=self.serve_forever, name="imle-serve", daemon=True)
+        self._threads.append(thread)
         thread.start()
         return thread
 
@@ -170,15 +184,17 @@ class RobotServer:
             self._reply(identity, nonce, "obs", {"info": info, "timestamp": stamp}, arrays)
 
     def _watchdog(self) -> None:
-        now = time.time()
+        now = time.monotonic()
         if self._moving and now - self._last_command > self.watchdog_s:
             log.warning("watchdog: no command for %.2f s, holding the robot",
                         now - self._last_command)
             self.stats.watchdog_trips += 1
             self._safe_hold()
         if self.controller is not None and now - self._last_heard > self.lease_s:
-            log.info("controller silent for %.1f s: control released", now - self._last_heard)
-            self.controller = None
+            log.info("controller %s silent for %.1f s: control released (it may go on "
+                     "if nobody else takes control)", _name(self.controller),
+                     now - self._last_heard)
+            self.controller = None  # the watchdog has already held a moving robot
 
     def _safe_hold(self) -> None:
         """Stop commanding and tell the driver to hold (never raises)."""
@@ -199,13 +215,10 @@ class RobotServer:
             message = protocol.decode(self._token, body)
             self._nonces.check(message.nonce)
         except protocol.ProtocolError as err:
-            text = str(err)
-            code = ("auth" if "authentication" in text else
-                    "version" if "protocol version" in text else "malformed")
-            self.stats.refuse(code)
-            log.warning("refused a message: %s", err)
-            self._sock.send_multipart([identity, PLAIN_ERROR, code.encode(),
-                                       text.encode()[:500]])
+            self.stats.refuse(err.code)
+            log.warning("refused a message (%s): %s", err.code, err)
+            self._sock.send_multipart([identity, PLAIN_ERROR, err.code.encode(),
+                                       str(err).encode()[:500]])
             return
         try:
             self._dispatch(identity, message)
@@ -225,12 +238,45 @@ class RobotServer:
         frames = protocol.encode(self._token, kind, fields, arrays, reply_to=nonce)
         self._sock.send_multipart([identity, *frames])
 
-    def _claim(self, identity: bytes) -> None:
-        if self.controller not in (None, identity):
-            raise Refusal("busy", "another client controls this robot; it is released when "
-                                  f"that client disconnects or is silent for {self.lease_s:g} s")
-        self.controller = identity
-        self._last_heard = time.time()
+    def _claim(self, identity: bytes, kind: str) -> None:
+        """Make ``identity`` the controller for a ``kind`` request, or refuse it.
+
+        The newest client takes over (``hello``: a new env has connected, say a person's
+        teleop or a script started after a crashed one); the robot is held and the
+        episode ends at the handover. A preempted client is refused with ``preempted``
+        until it resets while nobody else controls the robot.
+        """
+        if identity == self.controller:
+            self._last_heard = time.monotonic()
+            return
+        if identity in self._preempted and (self.controller is not None
+                                            or kind not in ("hello", "reset")):
+            raise Refusal("preempted", "another client took control of this robot and your "
+                          "episode ended; call reset() to take control back once that client "
+                          "has closed, or make a new env to take it over")
+        if self.controller is not None:
+            if kind != "hello":
+                raise Refusal("busy", "another client controls this robot")
+            log.warning("client %s takes control over from %s: robot held, episode ended",
+                        _name(identity), _name(self.controller))
+            self._preempted.add(self.controller)
+            for pending, nonce in self._pending:  # an unanswered step of the old controller
+                self._reply(pending, nonce, "error", {"code": "preempted", "message":
+                            "another client took control of this robot"})
+            self._pending = []
+            self._release()
+        elif identity != self._last_controller:
+            self.episode_over = True  # a new controller starts with a reset
+        self._preempted.discard(identity)
+        self.controller = self._last_controller = identity
+        self._last_heard = time.monotonic()
+        log.info("client %s controls the robot", _name(identity))
+
+    def _release(self) -> None:
+        """No controller: hold the robot; the next controller must reset first."""
+        self.controller = None
+        self.episode_over = True
+        self._safe_hold()
 
     def _dispatch(self, identity: bytes, msg: protocol.Message) -> None:
         kind, nonce = msg.kind, msg.nonce
@@ -242,12 +288,21 @@ class RobotServer:
             return
         if kind == "estop":  # any authenticated client may stop the robot
             self.estopped = True
+            self.episode_over = True  # after clearing, only a reset moves the robot again
             self.stats.estops += 1
             self._safe_hold()
-            log.warning("emergency stop: latched until a reset")
+            log.warning("emergency stop by client %s: latched until a controlling client "
+                        "clears it", _name(identity))
             self._reply(identity, nonce, "ok", {"estopped": True})
             return
-        self._claim(identity)
+        if kind == "bye":  # leaving never moves anything, and a non-controller's bye is moot
+            self._preempted.discard(identity)
+            if identity == self.controller:
+                log.info("client %s released control", _name(identity))
+                self._release()
+            self._reply(identity, nonce, "ok", {})
+            return
+        self._claim(identity, kind)
         if kind == "hello":
             driver = self.driver
             self._reply(identity, nonce, "welcome", {
@@ -257,13 +312,20 @@ class RobotServer:
                 "max_episode_steps": driver.max_episode_steps,
                 "driver": type(driver).__name__, "obs_key": driver.obs_key,
                 "env_id": driver.env_id, "env_kwargs": driver.env_kwargs or {}})
-        elif kind == "reset":
-            self._target, self._pending = None, []
+        elif kind == "clear_estop":
+            if self.estopped:
+                log.warning("emergency stop cleared by client %s", _name(identity))
             self.estopped = False
+            self._reply(identity, nonce, "ok", {"estopped": False})
+        elif kind == "reset":
+            if self.estopped:
+                raise Refusal("estop", "emergency stop is latched: a reset would move the "
+                              "robot; clear it first (env.unwrapped.clear_emergency_stop())")
+            self._target, self._pending = None, []
             self.driver.home(msg.fields.get("seed"))
             self._previous = self.driver.hold_action()
             self.episode_over = False
-            self._last_command = time.time()
+            self._last_command = time.monotonic()
             self._reply_obs([(identity, nonce)])
         elif kind == "step":
             self._step(identity, msg)
@@ -271,16 +333,13 @@ class RobotServer:
             frame = self.driver.render()
             self._reply(identity, nonce, "frame", {},
                         {"frame": frame} if frame is not None else {})
-        elif kind == "bye":
-            self.controller = None
-            self._safe_hold()
-            self._reply(identity, nonce, "ok", {})
         else:
             raise Refusal("unknown", f"unknown request {kind!r}")
 
     def _step(self, identity: bytes, msg: protocol.Message) -> None:
         if self.estopped:
-            raise Refusal("estop", "emergency stop is latched: reset the env to clear it")
+            raise Refusal("estop", "emergency stop is latched: clear it "
+                          "(env.unwrapped.clear_emergency_stop()), then reset")
         if self.episode_over:
             raise Refusal("episode_over", "the episode has ended (or never began): call reset")
         if "action" not in msg.arrays:
@@ -290,7 +349,7 @@ class RobotServer:
         except UnsafeAction as err:
             raise Refusal("bad_action", str(err)) from err
         self._previous = action
-        self._last_command = time.time()
+        self._last_command = time.monotonic()
         self._moving = True
         if self.lockstep:
             self.driver.act(action)
@@ -299,3 +358,18 @@ class RobotServer:
         else:
             self._target = action
             self._pending.append((identity, msg.nonce))
+
+
+def _name(identity: bytes | None) -> str:
+    """A short, loggable name of a client connection (never the token)."""
+    return "none" if identity is None else identity.hex()[:10]
+
+
+def _shut_down(stop: threading.Event, ctx: zmq.Context, threads: list[threading.Thread]) -> None:
+    """Stop serving threads (each ends its context on the way out), else end the context."""
+    stop.set()
+    others = [t for t in threads if t is not threading.current_thread()]
+    for thread in others:
+        thread.join(timeout=2.0)
+    if not ctx.closed and not any(t.is_alive() for t in others):
+        ctx.destroy(linger=0)

@@ -183,10 +183,10 @@ def test_image_and_dict_policies_train_and_act(pusht_demos):
     assert agent.predict(env.reset(seed=0)[0])[0].shape == (2,)
 
 
-def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent):
+def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent, tmp_path):
     from imle_agents.common.context import PolicyContext
 
-    agent = IMLEAgent.load(pusht_agent.save("/tmp/_consistency.zip"), consistency=True,
+    agent = IMLEAgent.load(pusht_agent.save(tmp_path / "agent.zip"), consistency=True,
                            n_candidates=5, reset_period=10)
     ctx = PolicyContext(1, 2, 0, True, torch.Generator())
     env = ctx.envs[0]
@@ -211,3 +211,38 @@ def test_periodic_evaluation_keeps_the_best_weights(pusht_demos, tmp_path):
     assert best.best_score == max(h[1] for h in best.history)
     assert (tmp_path / "best.zip").exists() and best.best_state is not None
     best.restore_best()
+
+
+def test_validation_leaves_the_training_randomness_alone(pusht_agent, pusht_demos):
+    from imle_gym.demos import SequenceDataset
+
+    windows = SequenceDataset(pusht_demos.subset(2, seed=1), ["state"], 2, 16)
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    first = pusht_agent.validation_loss(windows)
+    assert torch.equal(torch.rand(3), expected)
+    assert pusht_agent.validation_loss(windows) == first  # fixed draws: it repeats
+
+
+def test_a_time_budget_is_spent_whole_and_the_schedule_ends_at_the_last_step():
+    from imle_agents.common.budget import StepBudgetClock
+
+    # Steps take 1 s for the first 20 (warm-up), then 0.5 s: a 60 s budget fits 20 + 80.
+    clock, now, step = StepBudgetClock(1.0), 0.0, 0
+    clock.start(now)
+    while step < clock.planned:
+        now += 1.0 if step < 20 else 0.5
+        step += 1
+        clock.update(step, now)
+    assert step == clock.planned and 98 <= step <= 100 and now <= 60.0 + 0.5
+    capped = StepBudgetClock(1.0, step_cap=30)  # a step budget that ends first still wins
+    capped.start(0.0)
+    assert capped.update(20, 20.0) == 30
+
+
+def test_learn_for_minutes_ends_the_lr_schedule_at_its_last_step(pusht_demos):
+    agent = IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), seed=0, **TINY)
+    agent.learn(pusht_demos.subset(4, seed=0), max_minutes=0.05)
+    assert agent.num_steps > 20 and agent.total_steps == agent.num_steps
+    assert agent.scheduler.get_last_lr()[0] < 0.05 * agent.config.learning_rate

@@ -39,3 +39,35 @@ def test_collect_train_eval_replay(tmp_path, capsys):
     assert (tmp_path / "eval.mp4").stat().st_size > 1000
     with pytest.raises(SystemExit, match="exists"):
         main(["train", "--demos", str(demos), "--steps", "1", "--out", str(out)])
+
+
+def test_help_names_every_command_and_every_bench_suite(capsys):
+    from imle_agents.cli import BENCHMARKS, build_parser
+
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    description = parser.description
+    for verb in ("train", "evaluate", "benchmark", "collect", "inspect", "replay", "serve",
+                 "record"):
+        assert verb in description
+    assert set(commands) == {"demo", "train", "eval", "bench", "collect", "serve", "record",
+                             "info", "replay"}
+    help_text = commands["bench"].format_help()
+    for script in BENCHMARKS.glob("*.py"):
+        if script.stem != "common":
+            assert script.stem.replace("_", "-") in " ".join(help_text.split())
+
+
+def test_a_bad_config_value_is_one_line_but_a_bug_keeps_its_traceback(tmp_path, capsys,
+                                                                       monkeypatch):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--demos", str(SHIPPED_PUSHT), "--steps", "1", "--out",
+              str(tmp_path / "a"), "--config", "no_such_key=1"])
+    assert exit_info.value.code == 2 and "unknown config key" in capsys.readouterr().err
+
+    def broken(*args, **kwargs):
+        raise ValueError("an internal bug")
+
+    monkeypatch.setattr("imle_gym.demos.load", broken)
+    with pytest.raises(ValueError, match="an internal bug"):
+        main(["info", str(SHIPPED_PUSHT)])

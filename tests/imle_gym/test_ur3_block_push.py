@@ -3,8 +3,6 @@
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
-
 import imle_gym  # noqa: E402
 from imle_gym.experts import make_expert  # noqa: E402
 

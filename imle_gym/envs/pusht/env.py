@@ -20,6 +20,7 @@ from imle_gym.envs.pusht.physics import (
     pose_to_world,
 )
 from imle_gym.envs.pusht.render import draw_scene
+from imle_gym.errors import InvalidInput
 
 OBS_TYPES = ("state", "keypoints", "pixels", "pixels_agent_pos")
 
@@ -84,9 +85,9 @@ class PushTEnv(gym.Env):
         obs_size: int = 96,
     ) -> None:
         if obs_type not in OBS_TYPES:
-            raise ValueError(f"unknown obs_type {obs_type!r}; choose one of {OBS_TYPES}")
+            raise InvalidInput(f"unknown obs_type {obs_type!r}; choose one of {OBS_TYPES}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
+            raise InvalidInput(
                 f"unknown render_mode {render_mode!r}; choose one of "
                 f"{self.metadata['render_modes']} or None"
             )
@@ -126,7 +127,7 @@ class PushTEnv(gym.Env):
         if options.get("reset_to_state") is not None:
             state = np.asarray(options["reset_to_state"], dtype=np.float64)
             if state.shape not in ((5,), (STATE_DIM,)) or not np.all(np.isfinite(state)):
-                raise ValueError(
+                raise InvalidInput(
                     f"reset_to_state must be 5 or {STATE_DIM} finite numbers "
                     f"{physics.STATE_FIELDS}, got shape {state.shape}"
                 )
@@ -146,9 +147,10 @@ class PushTEnv(gym.Env):
     def step(self, action):
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != (2,):
-            raise ValueError(f"PushT action must have shape (2,) (target x, y), got {action.shape}")
+            raise InvalidInput("PushT action must have shape (2,) (target x, y), got "
+                               f"{action.shape}")
         if not np.all(np.isfinite(action)):
-            raise ValueError(f"PushT action must be finite, got {action}")
+            raise InvalidInput(f"PushT action must be finite, got {action}")
         action = np.clip(action, 0.0, WORKSPACE)
         self._last_action = action
         self.sim.step(action)

@@ -2,9 +2,9 @@
 
 Kept apart from the Gymnasium env so that the scripted expert can roll candidate pushes
 out in a private copy without touching the episode. Every number here comes from the
-original env (see ``shared/method.md``); the one deliberate change is the walls, which are
-thick boxes whose inner faces stand where the original's 2-px segments had theirs, so a
-hard push can no longer tunnel the T out of the workspace.
+original env (see docs/method.md and docs/envs/pusht.md); the one deliberate change is
+the walls, which are thick boxes whose inner faces stand where the original's 2-px
+segments had theirs, so a hard push can no longer tunnel the T out of the workspace.
 """
 
 from __future__ import annotations

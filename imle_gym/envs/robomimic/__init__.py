@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 
 from imle_gym.envs.robomimic.tasks import TASKS, Task, flat_state, task_for
+from imle_gym.errors import InvalidInput
 
 
 def make_from_demo_file(path: str | os.PathLike, **overrides):
@@ -24,7 +25,7 @@ def make_from_demo_file(path: str | os.PathLike, **overrides):
 
     env_id, kwargs = gym_env_of(store.read_meta(path))
     if not env_id:
-        raise ValueError(f"{path} names no env in data.attrs['env_args']")
+        raise InvalidInput(f"{path} names no env in data.attrs['env_args']")
     return imle_gym.make(env_id, **{**kwargs, **overrides})
 
 

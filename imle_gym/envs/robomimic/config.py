@@ -16,6 +16,8 @@ import copy
 import warnings
 from typing import Any
 
+from imle_gym.errors import InvalidConfig, InvalidInput
+
 #: The arm controller of robomimic's datasets, in the old (robosuite <= 1.4) format.
 ROBOMIMIC_OSC_POSE: dict[str, Any] = {
     "type": "OSC_POSE", "input_max": 1, "input_min": -1,
@@ -48,12 +50,12 @@ def is_old_controller_config(config: dict[str, Any]) -> bool:
 def convert_controller_config(config: dict[str, Any]) -> dict[str, Any]:
     """A robosuite-1.5 composite config equivalent to ``config`` (returned as is if new)."""
     if not isinstance(config, dict):
-        raise TypeError(f"controller_configs must be a dict, got {type(config).__name__}")
+        raise InvalidConfig(f"controller_configs must be a dict, got {type(config).__name__}")
     if "body_parts" in config:
         return copy.deepcopy(config)
     if not is_old_controller_config(config):
-        raise ValueError(f"unknown controller config type {config.get('type')!r}: expected a "
-                         f"robosuite 1.5 composite config or one of {PART_TYPES}")
+        raise InvalidInput(f"unknown controller config type {config.get('type')!r}: expected a "
+                           f"robosuite 1.5 composite config or one of {PART_TYPES}")
     part = {_RENAMED.get(k, k): copy.deepcopy(v) for k, v in config.items()}
     delta = part.pop("control_delta", True)
     part.setdefault("input_type", "delta" if delta else "absolute")

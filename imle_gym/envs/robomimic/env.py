@@ -14,6 +14,7 @@ from gymnasium import spaces
 
 from imle_gym.envs.robomimic import config
 from imle_gym.envs.robomimic.tasks import Task, flat_state, task_for
+from imle_gym.errors import InvalidInput
 
 _ROBOSUITE_LOGGER = "robosuite_logs"
 
@@ -98,9 +99,9 @@ class RobomimicEnv(gym.Env):
                  fast_rendering: bool = True) -> None:
         self.task: Task = task_for(task)
         if obs_type not in ("state", "pixels_agent_pos"):
-            raise ValueError(f"unknown obs_type {obs_type!r}; choose state or pixels_agent_pos")
+            raise InvalidInput(f"unknown obs_type {obs_type!r}; choose state or pixels_agent_pos")
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise InvalidInput(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.obs_type, self.render_mode = obs_type, render_mode
         self.camera_size, self.render_size = int(camera_size), int(render_size)
         self._env = self._make_robosuite(robosuite_kwargs, fast_rendering)
@@ -212,8 +213,8 @@ class RobomimicEnv(gym.Env):
         state = np.asarray(state, dtype=np.float64)
         expected = self._env.sim.get_state().flatten().shape
         if state.shape != expected:
-            raise ValueError(f"reset_to_state needs a state of shape {expected} for "
-                             f"{self.task.env_id}, got {state.shape}")
+            raise InvalidInput(f"reset_to_state needs a state of shape {expected} for "
+                               f"{self.task.env_id}, got {state.shape}")
         self._env.sim.set_state_from_flattened(state)
         self._env.sim.forward()
         self._reset_grippers()
@@ -227,10 +228,10 @@ class RobomimicEnv(gym.Env):
     def step(self, action):
         action = np.asarray(action, dtype=np.float32)
         if action.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, "
-                             f"got {action.shape}")
+            raise InvalidInput(f"action must have shape {self.action_space.shape}, "
+                               f"got {action.shape}")
         if not np.all(np.isfinite(action)):
-            raise ValueError(f"action holds NaN or inf: {action}")
+            raise InvalidInput(f"action holds NaN or inf: {action}")
         raw, _, _, _ = self._env.step(np.clip(action, -1.0, 1.0))
         success = bool(self._env._check_success())
         return self._observation(raw), float(success), success, False, {"is_success": success}

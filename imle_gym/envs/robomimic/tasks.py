@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imle_gym.errors import MissingKey
+
 
 @dataclass(frozen=True)
 class Task:
@@ -53,14 +55,14 @@ def task_for(name: str) -> Task:
         return TASKS[name]
     if name in BY_ROBOSUITE_NAME:
         return BY_ROBOSUITE_NAME[name]
-    raise KeyError(f"{name!r} is not a robomimic task here; known: "
-                   f"{sorted(BY_ROBOSUITE_NAME)} (robosuite names) or {sorted(TASKS)}")
+    raise MissingKey(f"{name!r} is not a robomimic task here; known: "
+                     f"{sorted(BY_ROBOSUITE_NAME)} (robosuite names) or {sorted(TASKS)}")
 
 
 def flat_state(obs: dict[str, np.ndarray], task: Task) -> np.ndarray:
     """Concatenate the low-dim keys into the ``state`` vector (last axis), as float32."""
     missing = [k for k in task.low_dim_keys if k not in obs]
     if missing:
-        raise KeyError(f"{task.env_id} state needs observation keys {list(task.low_dim_keys)}; "
-                       f"missing {missing} (the file has {sorted(obs)})")
+        raise MissingKey(f"{task.env_id} state needs observation keys {list(task.low_dim_keys)}; "
+                         f"missing {missing} (the file has {sorted(obs)})")
     return np.concatenate([np.asarray(obs[k], np.float32) for k in task.low_dim_keys], axis=-1)

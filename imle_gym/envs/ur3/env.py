@@ -13,6 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from imle_gym.envs.ur3.ik import SiteIK
+from imle_gym.errors import InvalidInput
 
 ASSET = Path(__file__).resolve().parent.parent / "assets" / "ur3_block_push.xml"
 ARM_JOINTS = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
@@ -91,10 +92,10 @@ class UR3BlockPushEnv(gym.Env):
     def __init__(self, obs_type: str = "state", render_mode: str | None = None,
                  render_size: int = 256, obs_size: int = 96) -> None:
         if obs_type not in ("state", "pixels", "pixels_agent_pos"):
-            raise ValueError(f"unknown obs_type {obs_type!r}; choose state, pixels or "
-                             "pixels_agent_pos")
+            raise InvalidInput(f"unknown obs_type {obs_type!r}; choose state, pixels or "
+                               "pixels_agent_pos")
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"unknown render_mode {render_mode!r}; choose 'rgb_array' or None")
+            raise InvalidInput(f"unknown render_mode {render_mode!r}; choose 'rgb_array' or None")
         self.obs_type, self.render_mode = obs_type, render_mode
         self.render_size, self.obs_size = int(render_size), int(obs_size)
         self.model = mujoco.MjModel.from_xml_path(str(ASSET))
@@ -147,10 +148,10 @@ class UR3BlockPushEnv(gym.Env):
     def step(self, action):
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != (2,):
-            raise ValueError(f"UR3BlockPush action must have shape (2,) (tip x, y), got "
-                             f"{action.shape}")
+            raise InvalidInput(f"UR3BlockPush action must have shape (2,) (tip x, y), got "
+                               f"{action.shape}")
         if not np.all(np.isfinite(action)):
-            raise ValueError(f"UR3BlockPush action must be finite, got {action}")
+            raise InvalidInput(f"UR3BlockPush action must be finite, got {action}")
         target = np.clip(action, WORKSPACE_LOW, WORKSPACE_HIGH)
         q, _ = self.ik.solve(self._q_target, np.array([*target, TIP_HEIGHT]), DOWN)
         limit = JOINT_SPEED / CONTROL_HZ
@@ -189,8 +190,8 @@ class UR3BlockPushEnv(gym.Env):
         nq, nv = self.model.nq, self.model.nv
         size = nq + nv + 6 + 2 + 2
         if state.shape != (size,) or not np.all(np.isfinite(state)):
-            raise ValueError(f"reset_to_state must be {size} finite numbers (qpos, qvel, "
-                             f"servo targets, goal flags, block order), got {state.shape}")
+            raise InvalidInput(f"reset_to_state must be {size} finite numbers (qpos, qvel, "
+                               f"servo targets, goal flags, block order), got {state.shape}")
         self.data.qpos[:] = state[:nq]
         self.data.qvel[:] = state[nq:nq + nv]
         self._q_target = state[nq + nv:nq + nv + 6].copy()

@@ -1,0 +1,27 @@
+"""Errors in what a user gave us (a file, a config value, an address, an argument).
+
+They carry a message that names the problem and the fix, so the ``imle`` command prints
+them as one line; any other exception is a bug and keeps its traceback. Each class is
+also the built-in exception that code catching the old behaviour expects.
+"""
+
+from __future__ import annotations
+
+
+class InputError(Exception):
+    """Base of the errors caused by the user's input, not by a bug."""
+
+    def __str__(self) -> str:  # a KeyError would quote its message
+        return str(self.args[0]) if len(self.args) == 1 else super().__str__()
+
+
+class InvalidInput(InputError, ValueError):
+    """A value, file or argument is wrong."""
+
+
+class MissingKey(InputError, KeyError):
+    """A name the user asked for (a demo key, a mask, an expert) does not exist."""
+
+
+class InvalidConfig(InputError, TypeError):
+    """A configuration key or type the component does not take."""
