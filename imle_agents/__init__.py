@@ -5,14 +5,14 @@
 >>> action, state = agent.predict(obs)
 """
 
-__version__ = "0.1.0"
+from imle_agents.common.registry import AGENT_CLASSES
+from imle_agents.diffusion import DiffusionAgent, DiffusionConfig
+from imle_agents.flow_matching import FlowMatchingAgent, FlowMatchingConfig
+from imle_agents.imle import IMLEAgent, IMLEConfig, rs_imle_loss
+from imle_agents.version import __version__
 
-from imle_agents.diffusion import DiffusionAgent, DiffusionConfig  # noqa: E402
-from imle_agents.flow_matching import FlowMatchingAgent, FlowMatchingConfig  # noqa: E402
-from imle_agents.imle import IMLEAgent, IMLEConfig, rs_imle_loss  # noqa: E402
+#: The agents behind ``imle train --agent NAME`` (each module registers its own).
+AGENTS = AGENT_CLASSES
 
-#: The agents behind ``imle train --agent NAME``.
-AGENTS = {"imle": IMLEAgent, "diffusion": DiffusionAgent, "flow": FlowMatchingAgent}
-
-__all__ = ["AGENTS", "DiffusionAgent", "DiffusionConfig", "FlowMatchingAgent",
+__all__ = ["AGENTS", "__version__", "DiffusionAgent", "DiffusionConfig", "FlowMatchingAgent",
            "FlowMatchingConfig", "IMLEAgent", "IMLEConfig", "rs_imle_loss"]

@@ -1,5 +1,5 @@
-"""The imle command: train, evaluate and benchmark policies, collect, inspect and
-replay demos, and serve or record from robots.
+"""The imle command: train, evaluate, export and benchmark policies, collect, inspect
+and replay demos, and serve or record from robots.
 
 Each subcommand is a thin shell over a library function, so everything it does is also
 available from Python.
@@ -12,7 +12,9 @@ import json
 import sys
 from pathlib import Path
 
-DEFAULT_DEMOS = Path(__file__).resolve().parent.parent / "datasets/pusht/pusht_expert_200.hdf5"
+from imle_gym.demos.shipped import shipped_demos
+
+DEFAULT_DEMOS = shipped_demos("pusht", must_exist=False)  # main_job generates it if absent
 
 
 def _parse_kwargs(pairs: list[str]) -> dict:
@@ -99,6 +101,7 @@ def _agent_class(name: str):
 
 def cmd_train(args: argparse.Namespace) -> None:
     import imle_gym
+    from imle_agents.common.observations import default_policy
     from imle_agents.report import cpu_preset, plot_training
     from imle_gym import demos as demo_store
 
@@ -117,7 +120,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         preset = cpu_preset(cls) if args.preset == "cpu" else {}
         config = {**preset, **_parse_kwargs(args.config)}
         env = imle_gym.make(env_id, **ds.env_kwargs)
-        policy = args.policy or _default_policy(env.observation_space)
+        policy = args.policy or default_policy(env.observation_space)
         agent = cls(policy, env, seed=args.seed, verbose=args.verbose, **config)
     agent.learn(ds, n_steps=args.steps, n_epochs=args.epochs, max_minutes=args.minutes,
                 progress_bar=True, log_interval=args.log_interval)
@@ -128,25 +131,29 @@ def cmd_train(args: argparse.Namespace) -> None:
     print(f"{agent.num_steps} steps; checkpoint {checkpoint}")
 
 
-def _default_policy(space) -> str:
-    from gymnasium import spaces
+def _checkpoint_class(path: str):
+    """The agent class a checkpoint holds."""
+    from imle_agents.common.checkpoint import load_checkpoint
+    from imle_agents.common.registry import agent_class_named
 
-    if isinstance(space, spaces.Dict):
-        return "MultiInputPolicy"
-    return "CnnPolicy" if len(space.shape) == 3 else "MlpPolicy"
+    meta, _, _ = load_checkpoint(path)
+    cls = agent_class_named(meta.get("agent_class"))
+    if cls is None:
+        raise SystemExit(f"{path} holds an unknown agent {meta.get('agent_class')!r}")
+    return cls
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    agent = _checkpoint_class(args.checkpoint).load(args.checkpoint, device="cpu")
+    path = agent.export(args.out, format=args.format, candidates=args.candidates)
+    print(f"{args.format} policy: {path} (inputs and outputs: docs/agents.md, Export)")
 
 
 def cmd_eval(args: argparse.Namespace) -> None:
-    from imle_agents.common.checkpoint import load_checkpoint
     from imle_agents.evaluation import evaluate
     from imle_agents.report import print_table, write_video
 
-    meta, _, _ = load_checkpoint(args.checkpoint)
-    from imle_agents import AGENTS
-
-    cls = {c.__name__: c for c in AGENTS.values()}.get(meta.get("agent_class"))
-    if cls is None:
-        raise SystemExit(f"{args.checkpoint} holds an unknown agent {meta.get('agent_class')!r}")
+    cls = _checkpoint_class(args.checkpoint)
     overrides = {} if args.consistency is None else {"consistency": args.consistency == "on"}
     if overrides and cls.__name__ != "IMLEAgent":
         raise SystemExit("--consistency applies to IMLE checkpoints only")
@@ -161,19 +168,14 @@ def cmd_eval(args: argparse.Namespace) -> None:
         Path(args.json).write_text(json.dumps(result.as_dict(), indent=2))
 
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
-
-
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> None:
     import runpy
 
-    script = BENCHMARKS / f"{args.suite.replace('-', '_')}.py"
-    if not script.exists():
-        raise SystemExit(f"no benchmark suite {args.suite!r}; suites: {bench_suites()} "
-                         "(benchmarks/ ships with the source tree)")
-    sys.path.insert(0, str(BENCHMARKS))
-    sys.argv = [str(script), *extra]
-    runpy.run_path(str(script), run_name="__main__")
+    if args.suite not in bench_suites():
+        raise SystemExit(f"no benchmark suite {args.suite!r}; suites: {bench_suites()}")
+    module = f"imle_agents.bench.{args.suite.replace('-', '_')}"
+    sys.argv = [module, *extra]
+    runpy.run_module(module, run_name="__main__", alter_sys=True)
 
 
 def cmd_serve(args: argparse.Namespace) -> None:
@@ -237,9 +239,13 @@ def cmd_record(args: argparse.Namespace) -> None:
 
 
 def bench_suites() -> list[str]:
-    """The suite names ``imle bench`` takes (the scripts in benchmarks/)."""
-    return sorted(p.stem.replace("_", "-") for p in BENCHMARKS.glob("*.py")
-                  if p.stem != "common")
+    """The suite names ``imle bench`` takes (the modules of imle_agents/bench/)."""
+    import pkgutil
+
+    from imle_agents import bench
+
+    return sorted(m.name.replace("_", "-") for m in pkgutil.iter_modules(bench.__path__)
+                  if m.name != "common")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -285,6 +291,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", default=None, help="mp4 of the first four episodes")
     p.add_argument("--json", default=None, help="write the result as JSON here")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("export", help="export a checkpoint's policy to ONNX or TorchScript")
+    p.add_argument("checkpoint")
+    p.add_argument("-o", "--out", required=True, help="file to write (policy.onnx, policy.pt)")
+    p.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    p.add_argument("--candidates", action="store_true",
+                   help="export the batched candidate pass (consistency; IMLE and Flow)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="run a benchmark suite ("
                        + ", ".join(bench_suites()) + "); its own flags follow")

@@ -15,7 +15,8 @@ import torch.nn.functional as F
 
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
-from imle_agents.common.context import EnvContext
+from imle_agents.common.policy import ChunkSampler
+from imle_agents.common.registry import register_agent
 from imle_gym.errors import InvalidInput
 
 
@@ -48,45 +49,37 @@ def squared_cosine_alphas_cumprod(n_steps: int, s: float = 0.008) -> torch.Tenso
     return torch.cumprod(1 - betas, dim=0).float()
 
 
-class DiffusionAgent(BaseAgent):
-    """Diffusion Policy (DDPM, 100 steps by default) with IMLEAgent's API and backbone."""
+class DDPMSampler(ChunkSampler):
+    """Denoise from ``x_T = z`` through the inference timesteps (DDPM or DDIM).
 
-    config_class = DiffusionConfig
-    loss_name = "DDPM noise-prediction MSE"
+    DDPM's per-step noise is the input ``noise`` (B, K, T_p, A) with K = steps - 1,
+    drawn by the caller (one generator per env keeps batched rollouts reproducible per
+    env); without it the global RNG draws it.
+    """
 
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.alphas_cumprod = squared_cosine_alphas_cumprod(self.config.n_train_steps).to(
-            self.device)
+    def __init__(self, config: DiffusionConfig) -> None:
+        super().__init__()
+        self.register_buffer("alphas_cumprod",
+                             squared_cosine_alphas_cumprod(config.n_train_steps),
+                             persistent=False)  # derived from the config
+        n, k = config.n_train_steps, config.n_inference_steps
+        self.timesteps = [int(round(i * n / k)) for i in reversed(range(k))]
+        self.ddim, self.clip = config.sampler == "ddim", config.clip_sample
+        self.noise_steps = 0 if self.ddim else len(self.timesteps) - 1
 
-    def _loss(self, cond, actions, model=None):
-        model = model if model is not None else self.model
-        t = torch.randint(0, self.config.n_train_steps, (len(actions),), device=actions.device)
-        noise = torch.randn_like(actions)
-        a = self.alphas_cumprod[t].view(-1, 1, 1)
-        noisy = a.sqrt() * actions + (1 - a).sqrt() * noise
-        return F.mse_loss(model["generator"](noisy, cond, t), noise)
-
-    def _timesteps(self) -> list[int]:
-        n, k = self.config.n_train_steps, self.config.n_inference_steps
-        return [int(round(i * n / k)) for i in reversed(range(k))]
-
-    def _generate(self, model, cond, z, generators: list[torch.Generator] | None = None):
-        """Denoise from x_T = z. DDPM's per-step noise for row i comes from
-        ``generators[i]`` (one per env keeps batched rollouts reproducible per env)."""
-        cfg, ac = self.config, self.alphas_cumprod
+    def forward(self, generator, cond, z, noise=None):
+        ac, steps = self.alphas_cumprod, self.timesteps
         x = z
-        steps = self._timesteps()
         for i, t in enumerate(steps):
-            t_batch = torch.full((len(x),), t, device=x.device, dtype=torch.long)
-            eps = model["generator"](x, cond, t_batch)
+            t_batch = torch.zeros_like(x[:, 0, 0], dtype=torch.long) + t  # symbolic batch
+            eps = generator(x, cond, t_batch)
             a_t = ac[t]
             x0 = (x - (1 - a_t).sqrt() * eps) / a_t.sqrt()
-            if cfg.clip_sample:
+            if self.clip:
                 x0 = x0.clamp(-1, 1)
             prev = steps[i + 1] if i + 1 < len(steps) else -1
             a_prev = ac[prev] if prev >= 0 else torch.ones((), device=x.device)
-            if cfg.sampler == "ddim":
+            if self.ddim:
                 x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
                 continue
             beta_t = 1 - a_t / a_prev
@@ -94,18 +87,27 @@ class DiffusionAgent(BaseAgent):
                 ((1 - beta_t).sqrt() * (1 - a_prev) / (1 - a_t)) * x
             if prev >= 0:
                 var = beta_t * (1 - a_prev) / (1 - a_t)
-                noise = (torch.randn(x.shape) if generators is None else
-                         torch.cat([torch.randn((1, *x.shape[1:]), generator=g)
-                                    for g in generators])).to(x.device)
-                x = mean + var.clamp(min=1e-20).sqrt() * noise
+                step_noise = torch.randn_like(x) if noise is None else noise[:, i]
+                x = mean + var.clamp(min=1e-20).sqrt() * step_noise
             else:
                 x = mean
         return x
 
-    def _noise_kwargs(self, generator, n):
-        return {} if generator is None else {"generators": [generator] * n}
 
-    def _plan(self, cond: torch.Tensor, envs: list[EnvContext]) -> torch.Tensor:
-        generators = [env.generator for env in envs]
-        z = torch.cat([torch.randn((1, *self.chunk_shape), generator=g) for g in generators])
-        return self._generate(self.ema.averaged, cond, z.to(self.device), generators)
+@register_agent("diffusion")
+class DiffusionAgent(BaseAgent):
+    """Diffusion Policy (DDPM, 100 steps by default) with IMLEAgent's API and backbone."""
+
+    config_class = DiffusionConfig
+    loss_name = "DDPM noise-prediction MSE"
+    time_conditioned = True
+
+    def _build_sampler(self) -> DDPMSampler:
+        return DDPMSampler(self.config)
+
+    def _loss(self, policy, cond, actions):
+        t = torch.randint(0, self.config.n_train_steps, (len(actions),), device=actions.device)
+        noise = torch.randn_like(actions)
+        a = policy.sampler.alphas_cumprod[t].view(-1, 1, 1)
+        noisy = a.sqrt() * actions + (1 - a).sqrt() * noise
+        return F.mse_loss(policy.generator(noisy, cond, t), noise)

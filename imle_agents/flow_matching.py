@@ -9,6 +9,8 @@ import torch.nn.functional as F
 
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
+from imle_agents.common.policy import ChunkSampler
+from imle_agents.common.registry import register_agent
 from imle_gym.errors import InvalidInput
 
 TIME_SCALE = 100.0  # t in [0, 1] is embedded as t * 100, like a diffusion step index
@@ -27,25 +29,35 @@ class FlowMatchingConfig(AgentConfig):
             raise InvalidInput("n_inference_steps must be at least 1")
 
 
+class EulerFlowSampler(ChunkSampler):
+    """Integrate the learned velocity from noise ``z`` at t = 0 to a chunk at t = 1."""
+
+    def __init__(self, n_steps: int) -> None:
+        super().__init__()
+        self.n_steps = n_steps
+
+    def forward(self, generator, cond, z, noise=None):
+        k, x = self.n_steps, z
+        for i in range(k):
+            t = torch.zeros_like(x[:, 0, 0]) + i / k  # (B,), batch size kept symbolic
+            x = x + generator(x, cond, t * TIME_SCALE) / k
+        return x
+
+
+@register_agent("flow")
 class FlowMatchingAgent(BaseAgent):
     """Flow Matching (x_t = t x1 + (1 - t) x0, target x1 - x0) with IMLEAgent's API."""
 
     config_class = FlowMatchingConfig
     loss_name = "flow-matching velocity MSE"
+    time_conditioned = True
 
-    def _loss(self, cond, actions, model=None):
-        model = model if model is not None else self.model
+    def _build_sampler(self) -> EulerFlowSampler:
+        return EulerFlowSampler(self.config.n_inference_steps)
+
+    def _loss(self, policy, cond, actions):
         noise = torch.randn_like(actions)
         t = torch.rand(len(actions), device=actions.device)
         x_t = t.view(-1, 1, 1) * actions + (1 - t.view(-1, 1, 1)) * noise
-        velocity = model["generator"](x_t, cond, t * TIME_SCALE)
+        velocity = policy.generator(x_t, cond, t * TIME_SCALE)
         return F.mse_loss(velocity, actions - noise)
-
-    def _generate(self, model, cond, z):
-        """Integrate the learned velocity from noise z at t = 0 to a chunk at t = 1."""
-        k = self.config.n_inference_steps
-        x = z
-        for i in range(k):
-            t = torch.full((len(x),), i / k, device=x.device)
-            x = x + model["generator"](x, cond, t * TIME_SCALE) / k
-        return x

@@ -13,11 +13,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from torch import nn
 
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.context import EnvContext
+from imle_agents.common.registry import register_agent
 from imle_gym.errors import InvalidInput
 
 Generator = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -89,6 +89,7 @@ def rs_imle_loss_reference(generator: Generator, cond: torch.Tensor, targets: to
     return nearest[keep].mean() if keep.any() else None
 
 
+@register_agent("imle")
 class IMLEAgent(BaseAgent):
     """Behaviour cloning with IMLE Policy, a Stable-Baselines3-style agent.
 
@@ -111,33 +112,46 @@ class IMLEAgent(BaseAgent):
     config_class = IMLEConfig
     loss_name = "RS-IMLE loss (normalised L2)"
 
-    def _loss(self, cond, actions, model: nn.ModuleDict | None = None):
-        model = model if model is not None else self.model
+    def _loss(self, policy, cond, actions):
         cfg = self.config
-        return rs_imle_loss(model["generator"], cond, actions, cfg.n_samples, cfg.epsilon,
-                            cfg.candidate_autocast and model.training)
+        return rs_imle_loss(policy.generator, cond, actions, cfg.n_samples, cfg.epsilon,
+                            cfg.candidate_autocast and policy.training)
 
-    def _generate(self, model, cond, z):
-        return model["generator"](z, cond)
-
-    def _plan(self, cond: torch.Tensor, envs: list[EnvContext]) -> torch.Tensor:
+    def _plan(self, obs: dict[str, torch.Tensor], envs: list[EnvContext]) -> torch.Tensor:
         cfg = self.config
         if not cfg.consistency:
-            return super()._plan(cond, envs)
+            return super()._plan(obs, envs)
         k, shape = cfg.n_candidates, self.chunk_shape
         z = torch.cat([torch.randn((k, *shape), generator=e.generator) for e in envs])
-        candidates = self._generate(self.ema.averaged, cond.repeat_interleave(k, dim=0),
-                                    z.to(self.device)).view(len(envs), k, *shape)
+        policy = self.ema.averaged
+        candidates = policy.candidates(obs, z.view(len(envs), k, *shape).to(self.device))
+        norm = policy.action_normalizer.normalize  # compare in normalised units
+        previous = [None if e.previous_chunk is None or e.n_replans % cfg.reset_period == 0
+                    else norm(e.previous_chunk) for e in envs]
+        picks = consistent_choice(norm(candidates), previous, cfg.action_horizon,
+                                  self.consistency_overlap)
+        return candidates[torch.arange(len(envs)), picks]
+
+    @property
+    def consistency_overlap(self) -> int:
+        """How many steps of the previous chunk a candidate is compared on."""
+        cfg = self.config
         overlap = cfg.pred_horizon - cfg.action_horizon
-        if cfg.consistency_steps is not None:
-            overlap = min(overlap, cfg.consistency_steps)
-        picks = []
-        for j, env in enumerate(envs):
-            if env.previous_chunk is None or env.n_replans % cfg.reset_period == 0 or overlap <= 0:
-                picks.append(0)  # candidates are i.i.d., so the first is a random choice
-                continue
-            # The previous chunk's steps T_a.. and a candidate's steps 0.. are the same times.
-            tail = env.previous_chunk[cfg.action_horizon:cfg.action_horizon + overlap]
-            gaps = (candidates[j, :, :overlap] - tail).flatten(1).norm(dim=1)
-            picks.append(int(gaps.argmin()))
-        return candidates[torch.arange(len(envs)), torch.tensor(picks)]
+        return overlap if cfg.consistency_steps is None else min(overlap, cfg.consistency_steps)
+
+
+def consistent_choice(candidates: torch.Tensor, previous: list[torch.Tensor | None],
+                      action_horizon: int, overlap: int) -> torch.Tensor:
+    """Algorithm 2's pick per env: the candidate (of (B, k, T_p, A), normalised) nearest to
+    the previous chunk over the times both cover; the first (a random choice, since the
+    candidates are i.i.d.) where ``previous`` is None (no plan yet, or a reset re-plan)."""
+    picks = []
+    for j, prev in enumerate(previous):
+        if prev is None or overlap <= 0:
+            picks.append(0)
+            continue
+        # The previous chunk's steps T_a.. and a candidate's steps 0.. are the same times.
+        tail = prev[action_horizon:action_horizon + overlap]
+        gaps = (candidates[j, :, :overlap] - tail).flatten(1).norm(dim=1)
+        picks.append(int(gaps.argmin()))
+    return torch.tensor(picks)

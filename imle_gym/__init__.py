@@ -16,7 +16,7 @@ import gymnasium as gym
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (read at its import)
 
-from imle_gym.envs.robomimic.tasks import TASKS as ROBOMIMIC_TASKS  # noqa: E402
+from imle_gym.robomimic_tasks import TASKS as ROBOMIMIC_TASKS  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -13,9 +13,10 @@ torch.set_num_threads(2)
 warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
 warnings.filterwarnings("ignore", message=".*render_mode.*human.*")
 
-from pathlib import Path  # noqa: E402
 
-SHIPPED_PUSHT = Path(__file__).resolve().parent.parent / "datasets/pusht/pusht_expert_200.hdf5"
+from imle_gym.demos.shipped import shipped_demos  # noqa: E402
+
+SHIPPED_PUSHT = shipped_demos("pusht")
 
 
 @pytest.fixture(scope="session")

@@ -2,10 +2,16 @@
 
 ::
 
-    meta.json             format version, agent class, library version, config, policy,
-                          spaces (imle_gym.spaces_json), obs keys, env id, step count
-    weights.safetensors   raw weights ("model.*"), EMA weights ("ema.*"), normaliser
-    optimizer.pt          optimiser and scheduler state, for resuming (torch, tensors only)
+    meta.json             format version, agent class, library version, config, policy
+                          alias, spaces (imle_gym.spaces_json), obs keys, env id, step count
+    weights.safetensors   the ChunkPolicy's state ("policy.*": weights and normaliser
+                          buffers) and its EMA ("ema.*"; the EMA alone in an
+                          inference-only checkpoint)
+    optimizer.pt          optimiser and scheduler state, for resuming (torch, tensors only;
+                          left out by ``save(..., include_optimizer=False)``)
+
+Format 1 (before the policy was one module) kept raw weights as "model.*" and the
+normalisers as "norm.<key>.low/high"; :func:`upgrade_tensors` maps them to format 2.
 
 Written to a temporary file and renamed into place; loading maps every tensor to the
 requested device, so a GPU checkpoint loads on a CPU.
@@ -26,7 +32,7 @@ from safetensors.torch import save as st_save
 
 from imle_gym.errors import InvalidInput
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def save_checkpoint(path: str | os.PathLike, meta: dict[str, Any],
@@ -74,3 +80,21 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
         raise InvalidInput(f"{path} has checkpoint format {version}; this imle-policy reads up "
                            f"to {FORMAT_VERSION}: upgrade imle-policy to load it")
     return meta, {k: v.to(device) for k, v in tensors.items()}, optimizer_state
+
+
+def upgrade_tensors(tensors: dict[str, torch.Tensor], version: int) -> dict[str, torch.Tensor]:
+    """A checkpoint's tensors in the newest format's names."""
+    if version >= 2:
+        return tensors
+    out = {}
+    for key, value in tensors.items():
+        if key.startswith("model."):
+            out["policy." + key[len("model."):]] = value
+        elif key.startswith("ema."):
+            out[key] = value
+        elif key.startswith("norm."):
+            name, bound = key[len("norm."):].rsplit(".", 1)
+            where = "action_normalizer" if name == "action" else f"obs_normalizers.{name}"
+            for prefix in ("policy", "ema"):
+                out[f"{prefix}.{where}.{bound}"] = value
+    return out

@@ -16,7 +16,7 @@ class EnvContext:
     history: deque  # the last T_o observations, each a dict key -> array
     generator: torch.Generator  # latent draws for this env
     queue: deque = field(default_factory=deque)  # planned actions not yet executed
-    previous_chunk: torch.Tensor | None = None  # last chunk (normalised), for consistency
+    previous_chunk: torch.Tensor | None = None  # last chunk (env units), for consistency
     n_replans: int = 0
 
 

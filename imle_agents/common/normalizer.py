@@ -1,49 +1,78 @@
-"""Per-dimension min-max scaling to [-1, 1], fitted on training data; images to [0, 1]."""
+"""Per-dimension min-max scaling to [-1, 1], fitted on training data; images to [0, 1].
+
+The statistics are buffers of a module (as LeRobot keeps them), so they live in the
+policy's ``state_dict``, move with ``.to(device)`` and are folded into an export.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from torch import nn
+
+from imle_gym.errors import InvalidInput
 
 
-class MinMaxNormalizer:
+class MinMaxNormalizer(nn.Module):
     """Maps each dimension's training range [min, max] to [-1, 1].
 
     A dimension that never changes in the training data maps to 0 (and back to its
-    constant), so nothing is ever divided by zero.
+    constant), so nothing is ever divided by zero. Before :meth:`fit_` the range is NaN.
     """
 
-    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
-        self.low = torch.as_tensor(np.asarray(low, dtype=np.float32))
-        self.high = torch.as_tensor(np.asarray(high, dtype=np.float32))
-        span = self.high - self.low
-        self.constant = span < 1e-8
-        self.scale = torch.where(self.constant, torch.ones_like(span), span / 2)
-        self.centre = (self.high + self.low) / 2
+    def __init__(self, low: np.ndarray | torch.Tensor, high: np.ndarray | torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("low", torch.as_tensor(np.asarray(low, dtype=np.float32)))
+        self.register_buffer("high", torch.as_tensor(np.asarray(high, dtype=np.float32)))
+
+    @classmethod
+    def unfitted(cls, dim: int) -> MinMaxNormalizer:
+        return cls(np.full(dim, np.nan), np.full(dim, np.nan))
 
     @classmethod
     def fit(cls, data: np.ndarray) -> MinMaxNormalizer:
-        flat = np.asarray(data, dtype=np.float64).reshape(len(data), -1)
-        if not np.all(np.isfinite(flat)):
-            raise ValueError("cannot fit a normaliser on data with NaN or inf")
-        return cls(flat.min(axis=0), flat.max(axis=0))
+        low, high = _range(data)
+        return cls(low, high)
+
+    def fit_(self, data: np.ndarray) -> MinMaxNormalizer:
+        """Set the range from ``data`` (N, D) in place; returns self."""
+        low, high = _range(data)
+        if low.shape != tuple(self.low.shape):
+            raise InvalidInput(f"normaliser of {tuple(self.low.shape)} values fitted on data "
+                               f"of {low.shape}")
+        self.low.copy_(torch.as_tensor(low, dtype=torch.float32))
+        self.high.copy_(torch.as_tensor(high, dtype=torch.float32))
+        return self
+
+    @property
+    def fitted(self) -> bool:
+        return bool(torch.isfinite(self.low).all() and torch.isfinite(self.high).all())
+
+    def _affine(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        span = self.high - self.low
+        constant = span < 1e-8
+        scale = torch.where(constant, torch.ones_like(span), span / 2)
+        return (self.high + self.low) / 2, scale, constant
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        y = (x - self.centre.to(x.device)) / self.scale.to(x.device)
-        return torch.where(self.constant.to(x.device), torch.zeros_like(y), y)
+        centre, scale, constant = self._affine()
+        y = (x - centre) / scale
+        return torch.where(constant, torch.zeros_like(y), y)
 
     def unnormalize(self, y: torch.Tensor) -> torch.Tensor:
-        y = torch.where(self.constant.to(y.device), torch.zeros_like(y), y)
-        return y * self.scale.to(y.device) + self.centre.to(y.device)
+        centre, scale, constant = self._affine()
+        y = torch.where(constant, torch.zeros_like(y), y)
+        return y * scale + centre
 
-    def state_dict(self, prefix: str) -> dict[str, torch.Tensor]:
-        return {f"{prefix}.low": self.low, f"{prefix}.high": self.high}
 
-    @classmethod
-    def from_state_dict(cls, tensors: dict[str, torch.Tensor], prefix: str) -> MinMaxNormalizer:
-        return cls(tensors[f"{prefix}.low"].numpy(), tensors[f"{prefix}.high"].numpy())
+def _range(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    flat = np.asarray(data, dtype=np.float64).reshape(len(data), -1)
+    if not np.all(np.isfinite(flat)):
+        raise InvalidInput("cannot fit a normaliser on data with NaN or inf")
+    return flat.min(axis=0).astype(np.float32), flat.max(axis=0).astype(np.float32)
 
 
 def images_to_unit(x: torch.Tensor) -> torch.Tensor:
     """uint8 HWC images (..., H, W, C) to float CHW in [0, 1]."""
-    return x.movedim(-1, -3).float() / 255.0
+    lead = list(range(x.ndim - 3))  # explicit axes: exporters take no negative ones
+    return x.permute(*lead, x.ndim - 1, x.ndim - 3, x.ndim - 2).float() / 255.0

@@ -5,10 +5,10 @@
 >>> train, valid = ds.split(0.1); windows = demos.SequenceDataset(train, ["state"])
 """
 
-from imle_gym.demos.dataset import DemoDataset, load
+from imle_gym.demos.dataset import DemoDataset, load, make_from_demo_file
 from imle_gym.demos.episode import Episode
 from imle_gym.demos.sequence import SequenceDataset
 from imle_gym.demos.store import DemoFileError, DemoWriter, save
 
 __all__ = ["DemoDataset", "DemoFileError", "DemoWriter", "Episode", "SequenceDataset",
-           "load", "save"]
+           "load", "make_from_demo_file", "save"]

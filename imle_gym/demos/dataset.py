@@ -118,11 +118,7 @@ class DemoDataset(Sequence):
     # -- the env behind the data -------------------------------------------------------
     def make_env(self, **overrides):
         """Rebuild the env that recorded this file (``env_args``), with keyword overrides."""
-        if not self.env_id:
-            raise InvalidInput("this demo file names no env in data.attrs['env_args']")
-        import imle_gym
-
-        return imle_gym.make(self.env_id, **{**self.env_kwargs, **overrides})
+        return env_from_meta(self.env_meta, **overrides)
 
     def render_obs(self, obs_type: str = "pixels") -> DemoDataset:
         """A copy whose episodes also hold observations of ``obs_type``, re-rendered from
@@ -175,10 +171,27 @@ def gym_env_of(env_meta: dict[str, Any]) -> tuple[str | None, dict[str, Any]]:
     name = env_meta.get("env_name")
     kwargs = dict(env_meta.get("env_kwargs") or {})
     if env_meta.get("type") == store.ROBOSUITE_TYPE and name:
-        from imle_gym.envs.robomimic.tasks import task_for
+        from imle_gym.robomimic_tasks import task_for
 
         return task_for(name).env_id, {"robosuite_kwargs": kwargs}
     return name, kwargs
+
+
+def env_from_meta(env_meta: dict[str, Any], **overrides):
+    """The env a file's ``env_args`` describe, with keyword overrides (``obs_type``,
+    ``render_mode``...): ours, or robomimic's own files (robosuite type, any robosuite
+    version's controller format)."""
+    import imle_gym
+
+    env_id, kwargs = gym_env_of(env_meta)
+    if not env_id:
+        raise InvalidInput("this demo file names no env in data.attrs['env_args']")
+    return imle_gym.make(env_id, **{**kwargs, **overrides})
+
+
+def make_from_demo_file(path: str | os.PathLike, **overrides):
+    """Rebuild the env that recorded the demo file at ``path`` (see :func:`env_from_meta`)."""
+    return env_from_meta(store.read_meta(path), **overrides)
 
 
 def random_valid_indices(n: int, valid_fraction: float, seed: int = 0) -> list[int]:
@@ -218,7 +231,7 @@ def load(path: str | os.PathLike, filter_key: str | None = None,
 def _with_flat_state(episode: Episode, env_name: str | None) -> Episode:
     """Add ``obs/state`` (the low-dim keys concatenated, as ``obs_type="state"`` of the
     robomimic envs observes) to an episode of a robomimic file that lacks it."""
-    from imle_gym.envs.robomimic.tasks import BY_ROBOSUITE_NAME, flat_state
+    from imle_gym.robomimic_tasks import BY_ROBOSUITE_NAME, flat_state
 
     task = BY_ROBOSUITE_NAME.get(env_name or "")
     if task is None or "state" in episode.obs or not all(

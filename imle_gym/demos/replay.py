@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imle_gym.demos.dataset import DemoDataset
+from imle_gym.envs.protocol import RESET_TO_STATE, require_stateful
 
 
 @dataclass
@@ -26,7 +27,8 @@ def replay(demos: DemoDataset, index: int = 0, render: bool = False) -> ReplayRe
     if episode.states is None:
         raise ValueError(f"{episode.name} has no 'states', so it cannot be replayed exactly")
     env = demos.make_env(render_mode="rgb_array" if render else None)
-    options = {"reset_to_state": episode.states[0]}
+    sim = require_stateful(env, "exact replay")
+    options = {RESET_TO_STATE: episode.states[0]}
     if demos.is_robosuite and "model_file" in episode.attrs:
         options["model_file"] = episode.attrs["model_file"]  # robomimic: the demo's own model
     try:
@@ -34,7 +36,7 @@ def replay(demos: DemoDataset, index: int = 0, render: bool = False) -> ReplayRe
         frames = [env.render()] if render else []
         errors, success = [], False
         for t, action in enumerate(episode.actions):
-            errors.append(np.abs(env.unwrapped.get_state() - episode.states[t]).max())
+            errors.append(np.abs(sim.get_state() - episode.states[t]).max())
             _, _, terminated, _, info = env.step(action)
             success = success or bool(info.get("is_success", False))
             if render:

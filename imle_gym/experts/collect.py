@@ -12,6 +12,7 @@ from tqdm.auto import tqdm
 
 import imle_gym
 from imle_gym.demos.episode import Episode
+from imle_gym.envs.protocol import require_stateful
 from imle_gym.experts import make_expert
 
 
@@ -26,13 +27,14 @@ def run_episode(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None
     obs_type = env_kwargs.get("obs_type", "state")
     env = imle_gym.make(env_id, **env_kwargs)
     expert = make_expert(env_id)
+    sim = require_stateful(env, "collecting expert demos")
     obs, info = env.reset(seed=seed)
     expert.reset(seed=seed)
     steps: list[tuple] = []
     terminated = truncated = False
     while not (terminated or truncated):
-        state = env.unwrapped.get_state()
-        action = np.asarray(expert.act(env.unwrapped.expert_state()), dtype=np.float32)
+        state = sim.get_state()
+        action = np.asarray(expert.act(sim.expert_state()), dtype=np.float32)
         next_obs, reward, terminated, truncated, info = env.step(action)
         steps.append((obs_to_dict(obs, obs_type), action, reward, terminated, state))
         obs = next_obs

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from imle_gym.envs.protocol import StatefulEnv
+
 
 class RobotDriver(abc.ABC):
     """Implement this for your arm; ``imle serve --driver mymodule:MyDriver`` serves it.
@@ -103,8 +105,9 @@ class SimDriver(RobotDriver):
         self.held = True
 
     def hold_action(self) -> np.ndarray | None:
-        hold = getattr(self.env.unwrapped, "hold_action", None)
-        return None if hold is None else np.asarray(hold(), dtype=self.action_space.dtype)
+        if not isinstance(self.env.unwrapped, StatefulEnv):  # an env without the extras
+            return None
+        return np.asarray(self.env.unwrapped.hold_action(), dtype=self.action_space.dtype)
 
     def observe(self) -> tuple[Any, dict[str, Any]]:
         if self._obs is None:

@@ -188,16 +188,19 @@ def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent, tm
 
     agent = IMLEAgent.load(pusht_agent.save(tmp_path / "agent.zip"), consistency=True,
                            n_candidates=5, reset_period=10)
+    policy = agent.ema.averaged
+    unnorm = policy.action_normalizer.unnormalize
     ctx = PolicyContext(1, 2, 0, True, torch.Generator())
     env = ctx.envs[0]
     env.n_replans = 3
-    env.previous_chunk = torch.full((16, 2), 0.5)
-    candidates = torch.stack([torch.full((16, 2), v) for v in (-1.0, 0.0, 0.45, 0.9, 1.0)])
-    agent._generate = lambda model, cond, z: candidates
-    chosen = agent._plan(torch.zeros(1, 4), [env])
-    torch.testing.assert_close(chosen[0], candidates[2])
+    env.previous_chunk = unnorm(torch.full((16, 2), 0.5))  # env units, as predict keeps it
+    levels = (-1.0, 0.0, 0.45, 0.9, 1.0)  # normalised; the third continues the plan
+    candidates = unnorm(torch.stack([torch.full((16, 2), v) for v in levels]))[None]
+    policy.candidates = lambda obs, z: candidates
+    obs = {"obs": torch.zeros(1, 2, 5)}
+    torch.testing.assert_close(agent._plan(obs, [env])[0], candidates[0, 2])
     env.n_replans = 10  # a reset re-plan chooses at random (the first i.i.d. candidate)
-    torch.testing.assert_close(agent._plan(torch.zeros(1, 4), [env])[0], candidates[0])
+    torch.testing.assert_close(agent._plan(obs, [env])[0], candidates[0, 0])
 
 
 def test_periodic_evaluation_keeps_the_best_weights(pusht_demos, tmp_path):
@@ -241,8 +244,14 @@ def test_a_time_budget_is_spent_whole_and_the_schedule_ends_at_the_last_step():
     assert capped.update(20, 20.0) == 30
 
 
-def test_learn_for_minutes_ends_the_lr_schedule_at_its_last_step(pusht_demos):
+def test_learn_for_minutes_ends_the_lr_schedule_at_its_last_step(pusht_demos, monkeypatch):
+    import itertools
+
+    import imle_agents.common.trainer as trainer
+
+    ticks = itertools.count(0.0, 0.05)  # a clock that advances 50 ms per reading
+    monkeypatch.setattr(trainer.time, "perf_counter", lambda: next(ticks))
     agent = IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), seed=0, **TINY)
-    agent.learn(pusht_demos.subset(4, seed=0), max_minutes=0.05)
-    assert agent.num_steps > 20 and agent.total_steps == agent.num_steps
+    agent.learn(pusht_demos.subset(4, seed=0), max_minutes=0.1)  # 6 s of that clock
+    assert 40 <= agent.num_steps <= 120 and agent.total_steps == agent.num_steps
     assert agent.scheduler.get_last_lr()[0] < 0.05 * agent.config.learning_rate

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import pytest
 
@@ -42,19 +43,20 @@ def test_collect_train_eval_replay(tmp_path, capsys):
 
 
 def test_help_names_every_command_and_every_bench_suite(capsys):
-    from imle_agents.cli import BENCHMARKS, build_parser
+    from imle_agents import bench
+    from imle_agents.cli import build_parser
 
     parser = build_parser()
     commands = parser._subparsers._group_actions[0].choices
     description = parser.description
-    for verb in ("train", "evaluate", "benchmark", "collect", "inspect", "replay", "serve",
-                 "record"):
+    for verb in ("train", "evaluate", "export", "benchmark", "collect", "inspect", "replay",
+                 "serve", "record"):
         assert verb in description
-    assert set(commands) == {"demo", "train", "eval", "bench", "collect", "serve", "record",
-                             "info", "replay"}
+    assert set(commands) == {"demo", "train", "eval", "export", "bench", "collect", "serve",
+                             "record", "info", "replay"}
     help_text = commands["bench"].format_help()
-    for script in BENCHMARKS.glob("*.py"):
-        if script.stem != "common":
+    for script in Path(bench.__path__[0]).glob("*.py"):
+        if script.stem not in ("common", "__init__"):
             assert script.stem.replace("_", "-") in " ".join(help_text.split())
 
 
@@ -71,3 +73,12 @@ def test_a_bad_config_value_is_one_line_but_a_bug_keeps_its_traceback(tmp_path, 
     monkeypatch.setattr("imle_gym.demos.load", broken)
     with pytest.raises(ValueError, match="an internal bug"):
         main(["info", str(SHIPPED_PUSHT)])
+
+
+def test_export_command_writes_onnx_and_torchscript(tmp_path, capsys):
+    ckpt = Path(__file__).resolve().parent.parent / "data/pusht_imle_format1.zip"
+    main(["export", str(ckpt), "-o", str(tmp_path / "policy.onnx")])
+    main(["export", str(ckpt), "-o", str(tmp_path / "policy.pt"), "--format", "torchscript"])
+    assert (tmp_path / "policy.onnx").stat().st_size > 10_000
+    assert (tmp_path / "policy.pt").stat().st_size > 10_000
+    assert "onnx policy" in capsys.readouterr().out

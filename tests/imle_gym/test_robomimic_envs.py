@@ -12,8 +12,9 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import imle_gym  # noqa: E402
 from imle_gym import demos  # noqa: E402
+from imle_gym.demos import make_from_demo_file  # noqa: E402
 from imle_gym.demos.replay import replay  # noqa: E402
-from imle_gym.envs.robomimic import TASKS, make_from_demo_file  # noqa: E402
+from imle_gym.envs.robomimic import TASKS  # noqa: E402
 from imle_gym.experts.collect import run_episode  # noqa: E402
 
 from .test_robomimic_files import write_robomimic_lift  # noqa: E402

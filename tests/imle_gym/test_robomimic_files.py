@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from imle_gym import demos
 from imle_gym.envs.robomimic import config
-from imle_gym.envs.robomimic.tasks import TASKS, task_for
+from imle_gym.robomimic_tasks import TASKS, task_for
 
 # A controller block exactly as robomimic's published files (robosuite <= 1.4) store it.
 OLD_CONTROLLER_JSON = """{"type": "OSC_POSE", "input_max": 1, "input_min": -1,
@@ -155,7 +155,7 @@ def test_an_agent_trains_one_step_from_a_robomimic_file(tmp_path):
 @pytest.mark.skipif(HAS_ROBOSUITE, reason="robosuite is installed here")
 def test_without_robosuite_the_env_names_the_extra(tmp_path):
     import imle_gym
-    from imle_gym.envs.robomimic import make_from_demo_file
+    from imle_gym.demos import make_from_demo_file
 
     with pytest.raises(ImportError, match=r"imle-policy\[robomimic\]"):
         imle_gym.make("imle/Can-v0")

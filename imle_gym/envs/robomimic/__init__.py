@@ -1,32 +1,14 @@
-"""robomimic's robosuite tasks (extra ``robomimic``): envs, settings, file compatibility.
+"""robomimic's robosuite tasks (extra ``robomimic``): envs and settings.
 
-``tasks`` and ``config`` import no robosuite, so robomimic files can be read and their
-settings converted without it; ``env`` needs it.
+The task table is :mod:`imle_gym.robomimic_tasks` and ``config`` converts robomimic's
+controller settings; neither imports robosuite, so robomimic files can be read and
+their settings converted without it; ``env`` needs it. The env that recorded a demo
+file: :func:`imle_gym.demos.make_from_demo_file`.
 """
 
 from __future__ import annotations
 
-import os
-
-from imle_gym.envs.robomimic.tasks import TASKS, Task, flat_state, task_for
-from imle_gym.errors import InvalidInput
-
-
-def make_from_demo_file(path: str | os.PathLike, **overrides):
-    """Rebuild the env that recorded a robomimic HDF5 file, from its ``env_args``.
-
-    Works for robomimic's own files (robosuite type, any robosuite version's controller
-    format) and for files written here. ``overrides`` go to the env (``obs_type``,
-    ``render_mode``...).
-    """
-    import imle_gym
-    from imle_gym.demos import store
-    from imle_gym.demos.dataset import gym_env_of
-
-    env_id, kwargs = gym_env_of(store.read_meta(path))
-    if not env_id:
-        raise InvalidInput(f"{path} names no env in data.attrs['env_args']")
-    return imle_gym.make(env_id, **{**kwargs, **overrides})
+from imle_gym.robomimic_tasks import TASKS, Task, flat_state, task_for
 
 
 def __getattr__(name: str):
@@ -37,4 +19,4 @@ def __getattr__(name: str):
     raise AttributeError(name)
 
 
-__all__ = ["TASKS", "Task", "flat_state", "task_for", "make_from_demo_file"]
+__all__ = ["TASKS", "Task", "flat_state", "task_for"]

@@ -13,8 +13,8 @@ import numpy as np
 from gymnasium import spaces
 
 from imle_gym.envs.robomimic import config
-from imle_gym.envs.robomimic.tasks import Task, flat_state, task_for
 from imle_gym.errors import InvalidInput
+from imle_gym.robomimic_tasks import Task, flat_state, task_for
 
 _ROBOSUITE_LOGGER = "robosuite_logs"
 
@@ -202,10 +202,10 @@ class RobomimicEnv(gym.Env):
         self._refresh_controllers()
         state = (options or {}).get("reset_to_state")
         if state is not None:
-            raw = self.reset_to_state(state)
+            raw = self._restore_state(state)
         return self._observation(raw), {"is_success": bool(self._env._check_success())}
 
-    def reset_to_state(self, state: np.ndarray) -> dict[str, np.ndarray]:
+    def _restore_state(self, state: np.ndarray) -> dict[str, np.ndarray]:
         """Set the simulator to a robomimic ``states`` row; returns raw observations.
 
         A row holds time, qpos and qvel, not the grippers' commands, which are set to

@@ -1,7 +1,8 @@
 """The five robomimic tasks: robosuite name, horizon, observation keys and cameras.
 
 Plain data with no robosuite import, so demo files can be read and checked where
-robosuite is not installed.
+robosuite is not installed. Both the demo store (``imle_gym.demos``) and the envs
+(``imle_gym.envs.robomimic``) read it; neither imports the other.
 """
 
 from __future__ import annotations

@@ -19,10 +19,10 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from common import machine, markdown_table, write_results
 from gymnasium import spaces
 
 from imle_agents import DiffusionAgent, FlowMatchingAgent, IMLEAgent
+from imle_agents.bench.common import add_device_argument, machine, markdown_table, write_results
 from imle_gym.demos import DemoDataset, Episode
 
 METHODS = {
@@ -68,6 +68,7 @@ def evaluate_samples(xs: np.ndarray, samples: np.ndarray, rng) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    add_device_argument(parser)
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="results/bench")
@@ -84,7 +85,7 @@ def main() -> None:
     for name, (cls, config) in METHODS.items():
         agent = cls("MlpPolicy", observation_space=spaces.Box(-1, 1, (1,), np.float32),
                     action_space=spaces.Box(-2, 2, (1,), np.float32), seed=args.seed,
-                    device="cpu", **COMMON, **config)
+                    device=args.device, **COMMON, **config)
         agent.learn(demos, n_steps=steps, progress_bar=True)
         samples = np.stack([agent.sample(np.array([x], np.float32), n=200, seed=i)[:, 0, 0]
                             for i, x in enumerate(xs)])

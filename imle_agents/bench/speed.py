@@ -1,28 +1,32 @@
 """Inference and training speed of IMLE against Diffusion and Flow Matching, one run.
 
-    imle bench speed [--quick] [--down-dims 256,512,1024] [--threads N]
+    imle bench speed [--quick] [--down-dims 256,512,1024] [--threads N] [--device cpu]
 
 Action-chunk generations per second at batch 1 (one re-plan: encode the observation
 window, generate, select), for state observations and for two 96x96 camera images plus
 the agent position, with the same UNet for every method; the median over re-plans after
 warm-up, and the ratio to Diffusion with 100 DDPM steps measured in the same run. The
 amortised control frequency is ``T_a`` (8) times the chunk rate when inference dominates.
-Also the time of one training step per method (batch 64; m = 20 for IMLE).
+Also the time of one training step per method (batch 64; m = 20 for IMLE), and the
+batch-1 chunk rate of the bare policy module in torch beside its ONNX export in
+onnxruntime (``agent.export``), for IMLE and Flow.
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from common import machine, markdown_table, write_results
 from gymnasium import spaces
 
 from imle_agents import DiffusionAgent, FlowMatchingAgent, IMLEAgent
-from imle_agents.common.normalizer import MinMaxNormalizer
+from imle_agents.bench.common import add_device_argument, machine, markdown_table, write_results
+from imle_agents.common.export import example_inputs
+from imle_agents.common.observations import default_policy
 
 METHODS = {
     "IMLE (plain)": (IMLEAgent, {}),
@@ -41,15 +45,15 @@ OBSERVATIONS = {
 }
 
 
-def untrained(cls, obs_space, config):
-    """An agent with a unit normaliser: speed does not depend on the weights."""
-    policy = "MultiInputPolicy" if isinstance(obs_space, spaces.Dict) else "MlpPolicy"
-    agent = cls(policy, observation_space=obs_space, action_space=ACTIONS, device="cpu",
-                **config)
-    agent.normalizers = {"action": MinMaxNormalizer(ACTIONS.low, ACTIONS.high)}
-    for key, sub in agent.obs_spaces.items():
-        if len(sub.shape) == 1:
-            agent.normalizers[key] = MinMaxNormalizer(sub.low, sub.high)
+def untrained(cls, obs_space, config, device: str = "cpu"):
+    """An agent whose normalisers span the spaces: speed does not depend on the weights."""
+    agent = cls(default_policy(obs_space), observation_space=obs_space, action_space=ACTIONS,
+                device=device, **config)
+    for policy in (agent.policy, agent.ema.averaged):
+        policy.action_normalizer.fit_(np.stack([ACTIONS.low, ACTIONS.high]))
+        for key, norm in policy.obs_normalizers.items():
+            sub = agent.obs_spaces[key]
+            norm.fit_(np.stack([sub.low, sub.high]))
     return agent
 
 
@@ -84,13 +88,42 @@ def train_step_seconds(agent, obs_space, steps: int) -> float:
     windows = SequenceDataset(DemoDataset([episode]), list(obs), agent.config.obs_horizon,
                               agent.config.pred_horizon)
     batch = windows.batch(np.arange(agent.config.batch_size))
-    agent._train_step(batch)  # warm-up
+    agent.trainer.train_step(batch)  # warm-up
     times = []
     for _ in range(steps):
         start = time.perf_counter()
-        agent._train_step(batch)
+        agent.trainer.train_step(batch)
         times.append(time.perf_counter() - start)
     return float(np.median(times))
+
+
+def deployed_rates(agent, tmp: Path, repeats: int) -> tuple[float, float]:
+    """Chunks per second at batch 1 of the bare policy module in torch and of its ONNX
+    export in onnxruntime, on the same inputs (no predict() bookkeeping in either)."""
+    import onnxruntime as ort
+
+    inputs = example_inputs(agent, batch=1)
+    path = agent.export(tmp / f"{type(agent).__name__}.onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feed = {k: v.numpy() for k, v in inputs.items()}
+    obs = {k: v.to(agent.device) for k, v in inputs.items() if k not in ("z", "noise")}
+    policy = agent.ema.averaged
+
+    def torch_call():
+        with torch.no_grad():
+            policy(obs, inputs["z"].to(agent.device))
+
+    rates = []
+    for call in (torch_call, lambda: session.run(["chunk"], feed)):
+        for _ in range(3):
+            call()
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            call()
+            times.append(time.perf_counter() - start)
+        rates.append(1.0 / float(np.median(times)))
+    return rates[0], rates[1]
 
 
 def main() -> None:
@@ -99,6 +132,7 @@ def main() -> None:
     parser.add_argument("--down-dims", default="256,512,1024")
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--no-train", action="store_true", help="skip the training-step timing")
+    add_device_argument(parser)
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -111,7 +145,7 @@ def main() -> None:
         rates = {}
         sample_obs = obs_space.sample()
         for name, (cls, config) in METHODS.items():
-            agent = untrained(cls, obs_space, {"down_dims": dims, **config})
+            agent = untrained(cls, obs_space, {"down_dims": dims, **config}, args.device)
             rates[name] = 1.0 / replan_seconds(agent, sample_obs, replans)
         base = rates["Diffusion (DDPM 100)"]
         for name, rate in rates.items():
@@ -120,12 +154,27 @@ def main() -> None:
                          f"{rate * 8:,.0f}"])
     table = markdown_table(["obs", "method", "chunks/s (batch 1)", "vs DDPM-100",
                             "control Hz (x T_a)"], rows)
+    deploy_rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for obs_name, obs_space in OBSERVATIONS.items():
+            for name in ("IMLE (plain)", "Flow (1 step)"):
+                cls, config = METHODS[name]
+                agent = untrained(cls, obs_space, {"down_dims": dims, **config}, args.device)
+                torch_hz, ort_hz = deployed_rates(agent, Path(tmp), 10 * replans)
+                data["results"][f"deployed / {obs_name} / {name}"] = {
+                    "torch_chunk_hz": torch_hz, "onnxruntime_chunk_hz": ort_hz}
+                deploy_rows.append([obs_name, name, f"{torch_hz:,.1f}", f"{ort_hz:,.1f}",
+                                    f"{ort_hz / torch_hz:.2f}x"])
+    table += "\n\n" + markdown_table(
+        ["obs", "exported policy", "torch chunks/s (batch 1)", "onnxruntime chunks/s",
+         "onnxruntime / torch"], deploy_rows)
     if not args.no_train:
         train_rows = []
         steps = 2 if args.quick else 5
         for name in ("IMLE (plain)", "Diffusion (DDPM 100)", "Flow (1 step)"):
             cls, config = METHODS[name]
-            agent = untrained(cls, OBSERVATIONS["state"], {"down_dims": dims, **config})
+            agent = untrained(cls, OBSERVATIONS["state"], {"down_dims": dims, **config},
+                              args.device)
             seconds = train_step_seconds(agent, OBSERVATIONS["state"], steps)
             data["results"][f"train step / {name}"] = {"seconds": seconds}
             train_rows.append([name, f"{seconds:.3f}"])

@@ -25,15 +25,22 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import finish_plot, machine, markdown_table, write_results
 
 import imle_gym
 from imle_agents import AGENTS
+from imle_agents.bench.common import (
+    add_device_argument,
+    finish_plot,
+    machine,
+    markdown_table,
+    write_results,
+)
 from imle_agents.report import cpu_preset
+from imle_gym.demos.shipped import shipped_demos
 from imle_gym.envs.pusht.physics import T_CENTER_OF_GRAVITY, pose_to_world
 from imle_gym.experts.pusht_expert import PushTExpert
 
-SHIPPED = Path(__file__).resolve().parents[1] / "datasets/pusht/pusht_expert_200.hdf5"
+SHIPPED = shipped_demos("pusht", must_exist=False)
 BLOCK_POSE = np.array([256.0, 380.0, np.pi / 4])
 START_Y = 60.0
 METHODS = {"IMLE": ("imle", {}),
@@ -98,13 +105,14 @@ def shares(trajectories: list[list[np.ndarray]]) -> list[dict[str, float]]:
     return out
 
 
-def get_agent(method: str, checkpoints: dict[str, str], steps: int, seed: int):
+def get_agent(method: str, checkpoints: dict[str, str], steps: int, seed: int,
+              device: str = "cpu"):
     kind, extra = METHODS[method]
     cls = AGENTS[kind]
     if kind in checkpoints:
-        return cls.load(checkpoints[kind], device="cpu"), 0.0
+        return cls.load(checkpoints[kind], device=device), 0.0
     env = imle_gym.make("imle/PushT-v0")
-    agent = cls("MlpPolicy", env, seed=seed, device="cpu", **cpu_preset(cls), **extra)
+    agent = cls("MlpPolicy", env, seed=seed, device=device, **cpu_preset(cls), **extra)
     start = time.perf_counter()
     agent.learn(str(SHIPPED), n_steps=steps, progress_bar=True)
     return agent, (time.perf_counter() - start) / 60
@@ -113,6 +121,7 @@ def get_agent(method: str, checkpoints: dict[str, str], steps: int, seed: int):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="CPU preset: minutes")
+    add_device_argument(parser)
     parser.add_argument("--steps", type=int, default=None,
                         help="gradient steps per method (quick 1500, full 20000)")
     parser.add_argument("--checkpoint", action="append", default=[],
@@ -139,7 +148,7 @@ def main() -> None:
             "horizon": args.horizon, "seed": args.seed, "checkpoints": checkpoints,
             "train_minutes": {}, "results": {}}
     for method in METHODS:
-        agent, minutes = get_agent(method, checkpoints, steps, args.seed)
+        agent, minutes = get_agent(method, checkpoints, steps, args.seed, args.device)
         data["train_minutes"][method] = minutes
         runs[method] = policy_rollouts(agent, starts, n_rollouts, args.horizon, args.seed)
     header = ["start x"] + [f"{name}: left / right / undecided" for name in runs]

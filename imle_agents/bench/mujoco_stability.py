@@ -16,10 +16,10 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from common import machine, markdown_table, write_results
 from tqdm import tqdm
 
 import imle_gym
+from imle_agents.bench.common import machine, markdown_table, write_results
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ import json
 import os
 from pathlib import Path
 
-from common import machine, markdown_table, run_python, write_results
+from imle_agents.bench.common import machine, markdown_table, run_python, write_results
 
 TIMER = """
 import json, time, numpy as np, gymnasium as gym

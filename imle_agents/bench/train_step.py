@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from common import machine, markdown_table, run_python, write_results
+from imle_agents.bench.common import machine, markdown_table, run_python, write_results
 
 STEP = """
 import json, time, torch

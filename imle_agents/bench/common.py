@@ -27,6 +27,11 @@ def machine() -> dict:
             "torch_threads": torch.get_num_threads(), "platform": platform.platform()}
 
 
+def add_device_argument(parser) -> None:
+    """``--device``: where the suite's agents train and run (default: the CPU)."""
+    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ...")
+
+
 def markdown_table(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]

@@ -26,9 +26,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import machine, markdown_table, write_results
 from gymnasium import spaces
 
+from imle_agents.bench.common import machine, markdown_table, write_results
 from imle_gym.envs.real_robot import RealRobotEnv
 from imle_gym.real import RobotClient, RobotConnectionError, RobotDriver
 
@@ -77,13 +77,12 @@ def start_server(rate: float | None,
                  watchdog_s: float = 2.0) -> tuple[subprocess.Popen, RealRobotEnv]:
     port = free_port()
     args = [sys.executable, "-m", "imle_agents.cli", "serve", "--bind", f"127.0.0.1:{port}",
-            "--driver", "robot_link:TwoCameraDriver", "--watchdog", str(watchdog_s),
-            "--driver-kwargs", json.dumps({"control_hz": rate or 10.0})]
+            "--driver", "imle_agents.bench.robot_link:TwoCameraDriver",
+            "--watchdog", str(watchdog_s), "--driver-kwargs",
+            json.dumps({"control_hz": rate or 10.0})]
     if rate is None:
         args.append("--lockstep")
-    env = {**os.environ, "IMLE_ROBOT_TOKEN": TOKEN,
-           "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent),
-                                          os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ, "IMLE_ROBOT_TOKEN": TOKEN}
     proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     for _ in range(100):
         try:

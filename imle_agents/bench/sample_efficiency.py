@@ -22,15 +22,22 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import finish_plot, machine, markdown_table, write_results
 
 import imle_gym
 from imle_agents import AGENTS
+from imle_agents.bench.common import (
+    add_device_argument,
+    finish_plot,
+    machine,
+    markdown_table,
+    write_results,
+)
 from imle_agents.common.callbacks import EvalCallback
 from imle_agents.report import cpu_preset
 from imle_gym import demos as demo_store
+from imle_gym.demos.shipped import shipped_demos
 
-SHIPPED = Path(__file__).resolve().parents[1] / "datasets/pusht/pusht_expert_200.hdf5"
+SHIPPED = shipped_demos("pusht", must_exist=False)
 METHODS = {"IMLE": "imle", "Diffusion (DDPM 100)": "diffusion", "Flow (1 step)": "flow"}
 QUICK = {"sizes": [20, 100, 200], "seeds": [0], "steps": 1500, "eval_every": 500,
          "episodes": 20}
@@ -39,9 +46,10 @@ FULL = {"sizes": list(range(20, 201, 20)), "seeds": [0, 1, 2], "steps": 20000,
 
 
 def train_and_score(kind: str, demos, seed: int, steps: int, eval_every: int,
-                    episodes: int) -> list[tuple[int, float, float]]:
+                    episodes: int, device: str = "cpu") -> list[tuple[int, float, float]]:
     env = imle_gym.make(demos.env_id, **demos.env_kwargs)
-    agent = AGENTS[kind]("MlpPolicy", env, seed=seed, device="cpu", **cpu_preset(AGENTS[kind]))
+    agent = AGENTS[kind]("MlpPolicy", env, seed=seed, device=device,
+                         **cpu_preset(AGENTS[kind]))
     scores = EvalCallback(demos.env_id, eval_every, episodes, env_kwargs=demos.env_kwargs,
                           n_envs=episodes)
     agent.learn(demos, n_steps=steps, callback=scores, progress_bar=True)
@@ -62,6 +70,7 @@ def fraction_reaching(fractions: list[float], scores: list[float], target: float
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="this CPU: under an hour")
+    add_device_argument(parser)
     parser.add_argument("--sizes", help="comma-separated numbers of demos")
     parser.add_argument("--seeds", help="comma-separated training seeds")
     parser.add_argument("--steps", type=int, help="gradient steps per run")
@@ -96,7 +105,8 @@ def main() -> None:
                 subset = demos.subset(size, seed=seed)
                 print(f"\n{name}: {size} demos, seed {seed}")
                 runs[name][size].append(train_and_score(kind, subset, seed, cfg["steps"],
-                                                        cfg["eval_every"], cfg["episodes"]))
+                                                        cfg["eval_every"], cfg["episodes"],
+                                                        args.device))
     summary = summarise(runs, cfg["sizes"], len(demos), args.target)
     data = {"machine": machine(), "settings": cfg, "demos": args.demos, "target": args.target,
             "runs": {n: {str(s): h for s, h in per.items()} for n, per in runs.items()},

@@ -1,0 +1,229 @@
+"""The training loop every agent shares: data setup, optimiser, LR schedule, EMA,
+budgets, callbacks, logging and validation, read top to bottom.
+
+``setup_learn`` matches the demos to the agent's spaces, fits the normalisers (first
+run only), builds the windows and the budget (as SB3's ``_setup_learn``); ``loop`` runs
+the gradient steps. The objective itself is the agent's ``_loss``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from imle_agents.common import observations as inputs
+from imle_agents.common.budget import UNMEASURED, StepBudgetClock
+from imle_agents.common.callbacks import BaseCallback, EvalCallback, to_callback
+from imle_gym import demos as demo_store
+from imle_gym.errors import InvalidConfig, InvalidInput
+
+
+@dataclass
+class Run:
+    """One ``learn`` call's data, budget and callbacks."""
+
+    windows: demo_store.SequenceDataset
+    valid_windows: demo_store.SequenceDataset | None
+    batch: int
+    planned: int
+    clock: StepBudgetClock | None
+    callback: BaseCallback | None
+
+
+class Trainer:
+    """Optimises ``agent.policy`` (AdamW, warm-up then cosine, grad clip, EMA)."""
+
+    def __init__(self, agent) -> None:
+        self.agent = agent
+        cfg = agent.config
+        self.optimizer = torch.optim.AdamW(agent.policy.parameters(), lr=cfg.learning_rate,
+                                           weight_decay=cfg.weight_decay)
+        self.num_steps = 0
+        self.total_steps = 1
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self._lr_factor)
+
+    def _lr_factor(self, step: int) -> float:
+        warmup = min(self.agent.config.warmup_steps, max(1, self.total_steps // 10))
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1, self.total_steps - warmup))
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    # -- setup -------------------------------------------------------------------------
+    def setup_learn(self, demos, n_steps, n_epochs, callback, eval_env, eval_freq,
+                    n_eval_episodes, max_minutes) -> Run:
+        agent, cfg = self.agent, self.agent.config
+        if isinstance(demos, str | os.PathLike):
+            demos = demo_store.load(demos)
+        elif not isinstance(demos, demo_store.DemoDataset):
+            raise InvalidConfig("demos must be a file path or a DemoDataset, got "
+                                f"{type(demos).__name__}")
+        agent.demo_keys = inputs.match_demo_keys(agent.obs_spaces, agent.action_space, demos,
+                                                 cfg.obs_key, agent.demo_keys)
+        train, valid = demos.split(cfg.valid_fraction, seed=agent.seed)
+        if not agent.policy.fitted:
+            self.fit_normalizers(train)
+            if agent.env_id is None and demos.env_id:
+                agent.env_id, agent.env_kwargs = demos.env_id, demos.env_kwargs
+        keys = list(agent.demo_keys.values())
+        windows = demo_store.SequenceDataset(train, keys, cfg.obs_horizon, cfg.pred_horizon)
+        valid_windows = (demo_store.SequenceDataset(valid, keys, cfg.obs_horizon,
+                                                    cfg.pred_horizon) if valid else None)
+        batch = min(cfg.batch_size, len(windows))
+        budgets = [b for b in (n_steps, None if n_epochs is None else
+                               n_epochs * math.ceil(len(windows) / batch)) if b is not None]
+        if not budgets and max_minutes is None:
+            raise InvalidInput("give a budget: n_steps, n_epochs or max_minutes")
+        step_budget = min(budgets) if budgets else None
+        clock = None if max_minutes is None else StepBudgetClock(max_minutes, step_budget)
+        planned = step_budget if clock is None else clock.planned
+        self.total_steps = self.num_steps + planned
+        callbacks = [c for c in (to_callback(callback),) if c is not None]
+        if eval_env is not None and eval_freq > 0:
+            agent.eval_callback = EvalCallback(eval_env, eval_freq, n_eval_episodes,
+                                               env_kwargs=agent.env_kwargs)
+            callbacks.append(agent.eval_callback)
+        cb = to_callback(callbacks) if callbacks else None
+        run = Run(windows, valid_windows, batch, planned, clock, cb)
+        if cb is not None:
+            cb.init_callback(agent)
+            cb.on_training_start({"run": run, "agent": agent})
+        return run
+
+    def fit_normalizers(self, train: demo_store.DemoDataset) -> None:
+        """Fit the policy's normalisers on the training split; the EMA copy gets them too."""
+        agent = self.agent
+        for policy in (agent.policy, agent.ema.averaged):
+            policy.action_normalizer.fit_(np.concatenate([e.actions for e in train.episodes]))
+            for key, norm in policy.obs_normalizers.items():
+                norm.fit_(np.concatenate([e.obs[agent.demo_keys[key]] for e in train.episodes]))
+
+    # -- the loop ----------------------------------------------------------------------
+    def loop(self, run: Run, progress_bar: bool, log_interval: int) -> None:
+        agent, cb, clock = self.agent, run.callback, run.clock
+        start, planned = self.num_steps, run.planned
+        writer = self._tensorboard_writer()
+        bar = tqdm(total=planned if planned < UNMEASURED else None, unit="step",
+                   desc=f"train {type(agent).__name__}", disable=not progress_bar)
+        order, cursor = agent._np_rng.permutation(len(run.windows)), 0
+        t0, losses, step = time.perf_counter(), [], 0
+        if clock is not None:
+            clock.start(t0)
+        try:
+            while step < planned:
+                if cursor + run.batch > len(order):
+                    order, cursor = agent._np_rng.permutation(len(run.windows)), 0
+                indices, cursor = order[cursor:cursor + run.batch], cursor + run.batch
+                loss = self.train_step(run.windows.batch(indices))
+                step += 1
+                if loss is not None:
+                    losses.append(loss)
+                if clock is not None:  # keep the schedule ending where the time runs out
+                    planned = clock.update(step, time.perf_counter())
+                    if self.total_steps != start + planned:
+                        self.total_steps = start + planned
+                        bar.total = planned
+                        bar.refresh()
+                bar.update(1)
+                if step % log_interval == 0 or step == planned:
+                    record = self.log(losses, run.valid_windows, t0)
+                    losses = []
+                    bar.set_postfix(loss=f"{record['loss']:.4f}")
+                    if writer is not None:
+                        for k, v in record.items():
+                            writer.add_scalar(f"train/{k}", v, self.num_steps)
+                if cb is not None and not cb.on_step():
+                    break
+        finally:
+            bar.close()
+            if writer is not None:
+                writer.close()
+        if cb is not None:
+            cb.on_training_end()
+        if losses:
+            self.log(losses, run.valid_windows, t0)
+
+    def _batch(self, policy, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """A SequenceDataset batch -> (conditions, normalised action chunks)."""
+        agent = self.agent
+        obs = agent._tensors({key: batch["obs"][demo_key]
+                              for key, demo_key in agent.demo_keys.items()})
+        actions = torch.as_tensor(batch["actions"], device=agent.device)
+        return policy.condition(obs), policy.action_normalizer.normalize(actions)
+
+    def train_step(self, batch: dict) -> float | None:
+        agent, policy = self.agent, self.agent.policy
+        policy.train()
+        cond, actions = self._batch(policy, batch)
+        loss = agent._loss(policy, cond, actions)
+        self.num_steps += 1
+        if loss is None:  # nothing to learn from this batch (RS-IMLE rejected every pair)
+            self.scheduler.step()
+            return None
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(policy.parameters(), agent.config.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        agent.ema.update(policy)
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def validation_loss(self, windows, n_batches: int = 4) -> float:
+        agent, policy = self.agent, self.agent.ema.averaged
+        rng = np.random.default_rng(0)
+        values = []
+        # Fixed draws; the training RNG of the CPU and of every CUDA device is restored after.
+        devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
+        with torch.random.fork_rng(devices=devices, device_type="cuda"):
+            torch.manual_seed(0)
+            for _ in range(n_batches):
+                idx = rng.choice(len(windows), min(agent.config.batch_size, len(windows)),
+                                 replace=False)
+                cond, actions = self._batch(policy, windows.batch(idx))
+                loss = agent._loss(policy, cond, actions)
+                if loss is not None:
+                    values.append(float(loss))
+        return float(np.mean(values)) if values else float("nan")
+
+    def log(self, losses: list[float], valid_windows, t0: float) -> dict[str, float]:
+        agent = self.agent
+        record = {"step": self.num_steps,
+                  "loss": float(np.mean(losses)) if losses else float("nan"),
+                  "lr": self.scheduler.get_last_lr()[0], "seconds": time.perf_counter() - t0}
+        if valid_windows is not None:
+            record["valid_loss"] = self.validation_loss(valid_windows)
+        agent.logs.append(record)
+        if agent.verbose:
+            print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                            for k, v in record.items()))
+        return record
+
+    def _tensorboard_writer(self):
+        if not self.agent.tensorboard_log:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as err:
+            raise ImportError("tensorboard_log needs the tensorboard package: "
+                              "pip install tensorboard") from err
+        return SummaryWriter(self.agent.tensorboard_log)
+
+    # -- checkpoints -------------------------------------------------------------------
+    def optimizer_state(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(), "ema_step": self.agent.ema.step}
+
+    def restore(self, num_steps: int, total_steps: int, state: dict | None) -> None:
+        self.num_steps, self.total_steps = num_steps, total_steps
+        if state is not None:
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            self.agent.ema.step = state["ema_step"]

@@ -1,0 +1,32 @@
+"""Where the demo files shipped with the source tree are (``datasets/``), in one place.
+
+They are not part of an installed wheel; :func:`shipped_demos` says so and how to make
+the same file with the scripted expert.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+#: The checkout's datasets folder (absent in a wheel install).
+DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+SHIPPED = {
+    "pusht": ("pusht/pusht_expert_200.hdf5", "imle/PushT-v0", 200),
+    "ur3": ("ur3_block_push/ur3_expert_200.hdf5", "imle/UR3BlockPush-v0", 200),
+}
+
+
+def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
+    """The path of a shipped demo file (``"pusht"`` or ``"ur3"``)."""
+    if name not in SHIPPED:
+        from imle_gym.errors import MissingKey
+
+        raise MissingKey(f"no shipped demos named {name!r}; choose one of {sorted(SHIPPED)}")
+    relative, env_id, n = SHIPPED[name]
+    path = DATASETS / relative
+    if must_exist and not path.exists():
+        raise FileNotFoundError(
+            f"{path} is not here: the shipped demos come with the source tree, not with an "
+            f"installed wheel; make the same file with `imle collect --env {env_id} -n {n} "
+            f"-o {Path(relative).name} --seed 0`, or clone the repository")
+    return path
