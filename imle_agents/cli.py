@@ -133,11 +133,10 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 def _checkpoint_class(path: str):
     """The agent class a checkpoint holds."""
-    from imle_agents.common.checkpoint import load_checkpoint
+    from imle_agents.common.checkpoint import read_meta
     from imle_agents.common.registry import agent_class_named
 
-    meta, _, _ = load_checkpoint(path)
-    cls = agent_class_named(meta.get("agent_class"))
+    cls = agent_class_named(read_meta(path).get("agent_class"))
     if cls is None:
         raise SystemExit(f"{path} holds an unknown agent {meta.get('agent_class')!r}")
     return cls
@@ -303,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="run a benchmark suite ("
                        + ", ".join(bench_suites()) + "); its own flags follow")
     p.add_argument("suite", help=" | ".join(bench_suites()))
+    p.add_argument("suite_args", nargs=argparse.REMAINDER,
+                   help="the suite's own flags (imle bench SUITE --help lists them)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("collect", help="record scripted-expert demos into an HDF5 file")
@@ -375,12 +376,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args, extra = build_parser().parse_known_args(argv)
-    if extra and args.command != "bench":
-        build_parser().parse_args(argv)  # reports the unknown arguments
+    args = build_parser().parse_args(argv)
     try:
         if args.command == "bench":
-            args.func(args, extra)
+            args.func(args, args.suite_args)
         else:
             args.func(args)
     except Exception as err:

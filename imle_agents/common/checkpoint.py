@@ -54,6 +54,17 @@ def save_checkpoint(path: str | os.PathLike, meta: dict[str, Any],
     return path
 
 
+def read_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """A checkpoint's ``meta.json`` alone (any agent's zip, SteeredAgent's included)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return json.loads(zf.read("meta.json"))
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, KeyError, ValueError) as err:
+        raise InvalidInput(f"{path} is not an imle-policy checkpoint: {err}") from err
+
+
 def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu"):
     """``(meta, tensors, optimizer_state or None)``; clear errors for foreign files."""
     path = Path(path)

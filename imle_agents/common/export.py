@@ -89,7 +89,10 @@ def export_policy(agent, path: str | os.PathLike, format: str = "onnx",
     inputs = example_inputs(agent, candidates)
     names = list(inputs)
     tmp = path.with_name(path.name + ".tmp")
-    with torch.no_grad():
+    # The tracer warns about the shape checks it freezes (a batch-size broadcast, the UNet's
+    # horizon check); they hold for every input of the documented shapes.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
         if format == "torchscript":
             traced = torch.jit.trace(module, tuple(inputs.values()), check_trace=False)
             traced.save(str(tmp))

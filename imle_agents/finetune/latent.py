@@ -1,0 +1,171 @@
+"""Latent steering (DSRL's idea, for a one-step generator): keep the trained policy
+frozen and let an RL algorithm choose its latent ``z``.
+
+One wrapper step is one action chunk: the policy turns the current observation window
+and ``z`` into a chunk, whose first ``T_a`` actions are executed as one macro-action. So
+SB3's ``total_timesteps`` counts chunks, and env steps are ``T_a`` times more (fewer at
+the end of an episode); ``info["env_steps"]`` says how many each wrapper step took.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import deque
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from imle_agents.common.observations import internal_spaces
+from imle_agents.common.policy import BOX_KEY, ChunkPolicy
+from imle_gym.errors import InvalidInput
+
+REWARDS = ("sum", "progress")
+
+
+def frozen_policy(agent, ddim_steps: int = 10) -> ChunkPolicy:
+    """The agent's EMA policy as a frozen CPU copy whose output is a function of ``z``:
+    DDPM's stochastic chain becomes DDIM with ``ddim_steps`` (deterministic)."""
+    if not agent.policy.fitted:
+        raise InvalidInput(f"this {type(agent).__name__} is untrained: train it (learn) or "
+                           "load a checkpoint before fine-tuning")
+    policy = copy.deepcopy(agent.ema.averaged).cpu().eval().requires_grad_(False)
+    if policy.sampler.noise_steps:
+        from imle_agents.diffusion import DDPMSampler
+
+        cfg = copy.copy(agent.config)
+        cfg.sampler, cfg.n_inference_steps = "ddim", ddim_steps
+        policy.sampler = DDPMSampler(cfg)
+    return policy
+
+
+def check_spaces(env: gym.Env, agent) -> None:
+    if env.observation_space != agent.observation_space or \
+            env.action_space != agent.action_space:
+        raise InvalidInput(
+            f"the env's spaces ({env.observation_space}, {env.action_space}) differ from the "
+            f"agent's ({agent.observation_space}, {agent.action_space}): fine-tune in the env "
+            f"the agent was trained for ({agent.env_id})")
+
+
+class ChunkRunner:
+    """The frozen policy's view of one rollout: the observation window, what the RL
+    algorithm observes, and the chunk for a latent."""
+
+    def __init__(self, agent, ddim_steps: int = 10, policy: ChunkPolicy | None = None) -> None:
+        self.policy = policy if policy is not None else frozen_policy(agent, ddim_steps)
+        cfg = agent.config
+        self.t_o, self.t_a = cfg.obs_horizon, cfg.action_horizon
+        self.chunk_shape = self.policy.chunk_shape
+        self.spaces = internal_spaces(agent.observation_space)
+        self.is_dict = isinstance(agent.observation_space, spaces.Dict)
+        self.low, self.high = agent.action_space.low, agent.action_space.high
+        self.history: deque = deque(maxlen=self.t_o)
+        vec = sum(int(np.prod(self.spaces[k].shape)) for k in self.policy.vector_keys)
+        if not self.policy.image_keys:
+            self.observation_space = spaces.Box(-np.inf, np.inf, (self.t_o * vec,), np.float32)
+        else:  # images stacked on channels, vectors normalised and flattened
+            parts = {k: spaces.Box(0, 255, (*self.spaces[k].shape[:2],
+                                            self.spaces[k].shape[2] * self.t_o), np.uint8)
+                     for k in self.policy.image_keys}
+            if vec:
+                parts["vector"] = spaces.Box(-np.inf, np.inf, (self.t_o * vec,), np.float32)
+            self.observation_space = spaces.Dict(parts)
+
+    def start(self, obs) -> None:
+        self.history.clear()
+        self.history.extend([self._keyed(obs)] * self.t_o)
+
+    def push(self, obs) -> None:
+        self.history.append(self._keyed(obs))
+
+    def _keyed(self, obs) -> dict[str, np.ndarray]:
+        return {k: np.asarray(obs[k]) for k in self.spaces} if self.is_dict else \
+            {BOX_KEY: np.asarray(obs)}
+
+    def window(self) -> dict[str, torch.Tensor]:
+        return {k: torch.as_tensor(np.stack([h[k] for h in self.history]))[None]
+                for k in self.spaces}
+
+    @torch.no_grad()
+    def observation(self):
+        """What the RL algorithm sees: the window as the generator conditions on it."""
+        window = self.window()
+        vectors = [self.policy.obs_normalizers[k].normalize(window[k].float()).flatten()
+                   for k in self.policy.vector_keys]
+        flat = torch.cat(vectors).numpy().astype(np.float32) if vectors else None
+        if not self.policy.image_keys:
+            return flat
+        out = {k: np.concatenate([h[k] for h in self.history], axis=-1)
+               for k in self.policy.image_keys}
+        if flat is not None:
+            out["vector"] = flat
+        return out
+
+    @torch.no_grad()
+    def actions(self, z: np.ndarray) -> np.ndarray:
+        """The ``T_a`` actions to execute for latent ``z`` (flat or (T_p, A))."""
+        z = torch.as_tensor(np.asarray(z, np.float32).reshape(1, *self.chunk_shape))
+        chunk = self.policy(self.window(), z)[0].numpy()
+        first = self.t_o - 1
+        return np.clip(chunk[first:first + self.t_a], self.low, self.high)
+
+
+class LatentSteeringEnv(gym.Wrapper):
+    """``env`` driven by ``agent``'s frozen policy; the action is the policy's latent.
+
+    :param env: the env the agent was trained for (same spaces).
+    :param agent: a trained agent of this package (IMLE, Flow; Diffusion via DDIM).
+    :param latent_bound: the action space is ``Box(-b, b, (T_p * A,))`` (DSRL: 1.5).
+    :param reward: ``"sum"``: the chunk's summed step rewards; ``"progress"``:
+        ``progress_scale`` times the gain in the episode's best step reward, so an
+        episode's return is its score (the maximum reward) times the scale.
+    :param ddim_steps: denoising steps when ``agent`` is a DDPM Diffusion agent.
+
+    ``info["step_rewards"]`` holds the executed steps' rewards and ``info["env_steps"]``
+    their number; a termination or truncation inside the chunk ends the step there.
+    """
+
+    def __init__(self, env: gym.Env, agent, latent_bound: float = 1.5, reward: str = "sum",
+                 progress_scale: float = 10.0, ddim_steps: int = 10) -> None:
+        super().__init__(env)
+        check_spaces(env, agent)
+        if reward not in REWARDS:
+            raise InvalidInput(f"reward must be one of {REWARDS}, got {reward!r}")
+        if not latent_bound > 0:
+            raise InvalidInput(f"latent_bound must be positive, got {latent_bound}")
+        self.runner = ChunkRunner(agent, ddim_steps)
+        self.latent_bound, self.reward_kind, self.progress_scale = (latent_bound, reward,
+                                                                    progress_scale)
+        size = int(np.prod(self.runner.chunk_shape))
+        self.action_space = spaces.Box(-latent_bound, latent_bound, (size,), np.float32)
+        self.observation_space = self.runner.observation_space
+        self._best = 0.0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.runner.start(obs)
+        self._best = 0.0
+        return self.runner.observation(), info
+
+    def step(self, z):
+        z = np.asarray(z, dtype=np.float32)
+        if z.shape != self.action_space.shape:
+            raise InvalidInput(f"latent has shape {z.shape}; this wrapper takes "
+                               f"{self.action_space.shape} (T_p * action_dim values)")
+        z = np.clip(z, -self.latent_bound, self.latent_bound)
+        rewards, terminated, truncated, info = [], False, False, {}
+        for action in self.runner.actions(z):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            self.runner.push(obs)
+            rewards.append(float(reward))
+            if terminated or truncated:
+                break
+        if self.reward_kind == "sum":
+            reward = float(sum(rewards))
+        else:
+            best = max(self._best, *rewards)
+            reward, self._best = self.progress_scale * (best - self._best), best
+        info = {**info, "step_rewards": rewards, "env_steps": len(rewards)}
+        return self.runner.observation(), reward, terminated, truncated, info

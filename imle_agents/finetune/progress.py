@@ -1,0 +1,86 @@
+"""The SB3 callback of a fine-tuning run: env-step progress bar, evaluation on the test
+seeds every ``eval_freq`` env steps, the best and last checkpoints, and the curve."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from stable_baselines3.common.callbacks import BaseCallback
+from tqdm.auto import tqdm
+
+
+class EvalEveryEnvSteps(BaseCallback):
+    """Counts env steps (``info["env_steps"]`` per chunk, else 1) and evaluates."""
+
+    def __init__(self, agent, method: str, out: Path, log: dict, eval_freq: int,
+                 eval_episodes: int, start_steps: int, target_steps: int, wrapper_kwargs: dict,
+                 progress_bar: bool) -> None:
+        super().__init__()
+        self.agent, self.method, self.out, self.log = agent, method, out, log
+        self.eval_freq, self.eval_episodes = eval_freq, eval_episodes
+        self.env_steps, self.target = start_steps, target_steps
+        self.next_eval = (start_steps // eval_freq + 1) * eval_freq if eval_freq else None
+        self.wrapper_kwargs = wrapper_kwargs
+        self.bar = tqdm(total=target_steps, initial=start_steps, unit="env step",
+                        desc=f"finetune ({method})", disable=not progress_bar)
+
+    def steered(self):
+        from imle_agents.finetune.steered import SteeredAgent
+
+        return SteeredAgent(self.agent, self.model, self.method,
+                            self.wrapper_kwargs["latent_bound"], self.wrapper_kwargs["scale"])
+
+    def _on_step(self) -> bool:
+        steps = sum(int(i.get("env_steps", 1)) for i in self.locals["infos"])
+        self.env_steps += steps
+        self.bar.update(steps)
+        if self.next_eval is not None and self.env_steps >= self.next_eval:
+            self.next_eval += self.eval_freq
+            self.evaluate()
+        return self.env_steps < self.target
+
+    def evaluate(self) -> None:
+        from imle_agents.evaluation import evaluate
+
+        steered = self.steered()
+        result = evaluate(steered, n_episodes=self.eval_episodes, deterministic=True,
+                          progress_bar=False)
+        points = self.log["points"]
+        best = max((p["score"] for p in points), default=-1.0)
+        points.append({"env_steps": self.env_steps, "score": result.score,
+                       "success_rate": result.success_rate})
+        self.bar.set_postfix(score=f"{result.score:.3f}", bc=f"{self.log['bc_score']:.3f}")
+        if result.score > best:
+            steered.save(self.out / "best.zip")
+        self.write()
+
+    def finish(self) -> None:
+        if not self.log["points"] or self.log["points"][-1]["env_steps"] != self.env_steps:
+            self.evaluate()
+        self.steered().save(self.out / "last.zip")
+        self.bar.close()
+
+    def write(self) -> None:
+        (self.out / "curve.json").write_text(json.dumps(self.log, indent=2))
+        plot_curve(self.out / "curve.png", self.log, self.method)
+
+
+def plot_curve(path: Path, log: dict, method: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [p["env_steps"] for p in log["points"]]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(steps, [p["score"] for p in log["points"]], "o-", label=f"{method} steering")
+    ax.axhline(log["bc_score"], color="grey", ls="--", label="behaviour cloning (start)")
+    ax.set_xlabel("env steps (primitive steps of the env)")
+    ax.set_ylabel("score on the test seeds")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

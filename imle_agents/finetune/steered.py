@@ -1,0 +1,165 @@
+"""``SteeredAgent``: a frozen agent and the Stable-Baselines3 model that steers it (its
+latent, or a residual on its actions), behind the same ``predict`` / ``save`` / ``load``
+API as :class:`~imle_agents.IMLEAgent`, so that ``evaluate``, ``imle eval`` and SB3's
+``evaluate_policy`` take it as they take any agent.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+
+from imle_agents.common import observations as inputs
+from imle_agents.common.registry import register_agent
+from imle_agents.finetune.latent import ChunkRunner, frozen_policy
+from imle_agents.finetune.residual import BaseActor
+from imle_gym.errors import InvalidInput
+
+METHODS = ("latent", "residual")
+
+
+def sb3_algorithms() -> dict[str, type]:
+    try:
+        from stable_baselines3 import PPO, SAC, TD3
+    except ImportError as err:
+        raise ImportError("fine-tuning needs Stable-Baselines3: pip install "
+                          "'imle-policy[rl]'") from err
+    return {"sac": SAC, "td3": TD3, "ppo": PPO}
+
+
+class _Rollout:
+    """One env index's state in ``SteeredAgent.predict``."""
+
+    def __init__(self, runner: ChunkRunner | None) -> None:
+        self.runner, self.queue, self.started = runner, deque(), False
+
+
+@register_agent("steered")
+class SteeredAgent:
+    """``agent`` (frozen) steered by ``model`` (an SB3 SAC, TD3 or PPO).
+
+    :param method: ``"latent"`` (the model picks each chunk's latent) or ``"residual"``
+        (the model adds ``scale`` x half-range at most to each action).
+    """
+
+    def __init__(self, agent, model, method: str = "latent", latent_bound: float = 1.5,
+                 scale: float = 0.1, ddim_steps: int = 10) -> None:
+        if method not in METHODS:
+            raise InvalidInput(f"method must be one of {METHODS}, got {method!r}")
+        self.agent, self.model, self.method = agent, model, method
+        self.latent_bound, self.scale, self.ddim_steps = latent_bound, scale, ddim_steps
+        self.env_id, self.env_kwargs = agent.env_id, agent.env_kwargs
+        self.observation_space, self.action_space = agent.observation_space, agent.action_space
+        self._policy = frozen_policy(agent, ddim_steps) if method == "latent" else None
+        self._actor = BaseActor(agent) if method == "residual" else None
+        self._context = None
+
+    def reset(self) -> None:
+        self._context = None
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
+        """``(action, state)`` by SB3's rules, as :meth:`IMLEAgent.predict`."""
+        is_dict = isinstance(self.observation_space, spaces.Dict)
+        raw, batched = inputs.as_batch(inputs.internal_spaces(self.observation_space),
+                                       is_dict, observation)
+        n = len(next(iter(raw.values())))
+        ctx = state if state is not None else self._context
+        if not isinstance(ctx, dict) or len(ctx["envs"]) != n:
+            ctx = {"envs": [self._fresh() for _ in range(n)], "base": None}
+        starts = np.zeros(n, bool) if episode_start is None else \
+            np.asarray(episode_start, bool).reshape(-1)
+        for i in np.flatnonzero(starts):
+            ctx["envs"][i] = self._fresh()
+        obs = [({k: v[i] for k, v in raw.items()} if is_dict else raw["obs"][i])
+               for i in range(n)]
+        if self.method == "latent":
+            actions = self._latent_actions(ctx, obs, deterministic)
+        else:
+            actions = self._residual_actions(ctx, obs, raw if is_dict else raw["obs"],
+                                             starts, deterministic)
+        if state is None:
+            self._context = ctx
+        return (actions if batched else actions[0]), ctx
+
+    def _fresh(self) -> _Rollout:
+        runner = None if self.method != "latent" else \
+            ChunkRunner(self.agent, self.ddim_steps, policy=self._policy)
+        return _Rollout(runner)
+
+    def _latent_actions(self, ctx, obs: list, deterministic: bool) -> np.ndarray:
+        envs = ctx["envs"]
+        for rollout, o in zip(envs, obs):
+            (rollout.runner.push if rollout.started else rollout.runner.start)(o)
+            rollout.started = True
+        need = [i for i, r in enumerate(envs) if not r.queue]
+        if need:
+            rl_obs = [envs[i].runner.observation() for i in need]
+            stacked = ({k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
+                       if isinstance(rl_obs[0], dict) else np.stack(rl_obs))
+            z, _ = self.model.predict(stacked, deterministic=deterministic)
+            z = np.clip(z, -self.latent_bound, self.latent_bound)
+            for j, i in enumerate(need):
+                envs[i].queue.extend(envs[i].runner.actions(z[j]))
+        return np.stack([r.queue.popleft() for r in envs]).astype(self.action_space.dtype)
+
+    def _residual_actions(self, ctx, obs: list, batch, starts, deterministic) -> np.ndarray:
+        base, ctx["base"] = self.agent.predict(batch, state=ctx["base"], episode_start=starts,
+                                               deterministic=True)
+        rl_obs = [self._actor.observation(o, b) for o, b in zip(obs, base)]
+        stacked = ({k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
+                   if isinstance(rl_obs[0], dict) else np.stack(rl_obs))
+        residual, _ = self.model.predict(stacked, deterministic=deterministic)
+        return np.stack([self._actor.corrected(b, r, self.scale) for b, r in zip(base, residual)])
+
+    # -- checkpoints -------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """One zip: the base agent's checkpoint, the SB3 model, and how they combine."""
+        path = Path(path)
+        if path.suffix != ".zip":
+            path = path.with_name(path.name + ".zip")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        algo = next(k for k, v in sb3_algorithms().items() if isinstance(self.model, v))
+        meta = {"agent_class": type(self).__name__, "format_version": 1,
+                "method": self.method, "algo": algo, "latent_bound": self.latent_bound,
+                "scale": self.scale, "ddim_steps": self.ddim_steps,
+                "base_agent_class": type(self.agent).__name__,
+                "env_id": self.env_id, "env_kwargs": self.env_kwargs}
+        with tempfile.TemporaryDirectory() as tmp:
+            base = self.agent.save(Path(tmp) / "base.zip", include_optimizer=False)
+            rl = io.BytesIO()
+            self.model.save(rl)
+            partial = path.with_name(path.name + ".tmp")
+            with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+                zf.writestr("meta.json", json.dumps(meta, indent=2))
+                zf.write(base, "base.zip")
+                zf.writestr("rl.zip", rl.getvalue())
+            os.replace(partial, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, env=None, device: str = "cpu", **_overrides):
+        from imle_agents.common.registry import agent_class_named
+
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            if not {"meta.json", "base.zip", "rl.zip"} <= names:
+                raise InvalidInput(f"{path} is not a SteeredAgent checkpoint (it holds "
+                                   f"{sorted(names)[:5]})")
+            meta = json.loads(zf.read("meta.json"))
+            with tempfile.TemporaryDirectory() as tmp:
+                base_path = Path(tmp) / "base.zip"
+                base_path.write_bytes(zf.read("base.zip"))
+                agent = agent_class_named(meta["base_agent_class"]).load(base_path, env=env,
+                                                                        device=device)
+            model = sb3_algorithms()[meta["algo"]].load(io.BytesIO(zf.read("rl.zip")),
+                                                        device=device)
+        return cls(agent, model, meta["method"], meta["latent_bound"], meta["scale"],
+                   meta["ddim_steps"])

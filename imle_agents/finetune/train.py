@@ -1,0 +1,135 @@
+"""``finetune``: RL fine-tuning of a trained agent through Stable-Baselines3, as one
+resumable run with periodic evaluation on the test seeds, the best checkpoint kept, and
+a learning curve against env steps.
+
+Env steps always count primitive steps of the underlying env. With latent steering an
+SB3 timestep is one chunk (``T_a`` env steps, fewer where an episode ends inside it).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+
+import imle_gym
+from imle_agents.finetune.latent import LatentSteeringEnv
+from imle_agents.finetune.residual import ResidualEnv
+from imle_agents.finetune.steered import METHODS, sb3_algorithms
+from imle_gym.errors import InvalidInput
+
+
+def make_env_fn(checkpoint: str, method: str, seed: int, **wrapper_kwargs):
+    """A picklable factory (for SubprocVecEnv): loads the agent inside the worker."""
+
+    def make():
+        import torch
+
+        from imle_agents.common.checkpoint import read_meta
+        from imle_agents.common.registry import agent_class_named
+
+        torch.set_num_threads(1)
+        agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
+                                                                              device="cpu")
+        return wrap(imle_gym.make(agent.env_id, **agent.env_kwargs), agent, method,
+                    **wrapper_kwargs)
+
+    return make
+
+
+def wrap(env, agent, method: str, latent_bound: float = 1.5, reward: str = "progress",
+         scale: float = 0.1, ddim_steps: int = 10):
+    if method == "latent":
+        return LatentSteeringEnv(env, agent, latent_bound, reward, ddim_steps=ddim_steps)
+    if method == "residual":
+        return ResidualEnv(env, agent, scale)
+    raise InvalidInput(f"method must be one of {METHODS}, got {method!r}")
+
+
+def warm_start(model, vec_env, n_steps: int, method: str, latent_bound: float,
+               seed: int) -> int:
+    """Fill an off-policy model's replay buffer with ``n_steps`` wrapper steps of the
+    base policy (latents from N(0, I), clipped; or a zero residual). Returns env steps."""
+    rng = np.random.default_rng(seed)
+    obs = vec_env.reset()
+    env_steps = 0
+    latent = method == "latent"
+    for _ in range(max(1, n_steps // vec_env.num_envs)):
+        shape = (vec_env.num_envs, *vec_env.action_space.shape)
+        action = (np.clip(rng.standard_normal(shape), -latent_bound, latent_bound) if latent
+                  else np.zeros(shape)).astype(np.float32)
+        next_obs, reward, done, infos = vec_env.step(action)
+        # SB3 rescales actions to [-1, 1] in its buffer for SAC/TD3.
+        model.replay_buffer.add(obs, next_obs, model.policy.scale_action(action), reward,
+                                done, infos)
+        env_steps += sum(int(i.get("env_steps", 1)) for i in infos)
+        obs = next_obs
+    model._last_obs = obs
+    return env_steps
+
+
+def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
+             algo: str = "sac", env_steps: int = 200_000, n_envs: int = 1,
+             eval_freq: int = 20_000, eval_episodes: int = 50, seed: int = 0,
+             latent_bound: float = 1.5, reward: str = "progress", gamma: float | None = None,
+             gradient_steps: int = 2, warm_start_steps: int = 2_000, scale: float = 0.1,
+             resume: bool = False, progress_bar: bool = True) -> dict:
+    """Fine-tune the agent in ``checkpoint`` with SB3's ``algo``; results in ``out``.
+
+    Writes ``best.zip`` and ``last.zip`` (SteeredAgent checkpoints), ``curve.json`` and
+    ``curve.png`` (test-seed score against env steps, the starting BC score as a line).
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from imle_agents.common.checkpoint import read_meta
+    from imle_agents.common.registry import agent_class_named
+    from imle_agents.evaluation import evaluate
+    from imle_agents.finetune.progress import EvalEveryEnvSteps
+
+    algorithms = sb3_algorithms()
+    if algo not in algorithms:
+        raise InvalidInput(f"algo must be one of {sorted(algorithms)}, got {algo!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = str(checkpoint)
+    agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
+                                                                          device="cpu")
+    kwargs = {"latent_bound": latent_bound, "reward": reward, "scale": scale}
+    fns = [make_env_fn(checkpoint, method, seed + i, **kwargs) for i in range(n_envs)]
+    vec_env = DummyVecEnv(fns) if n_envs == 1 else SubprocVecEnv(fns)
+    vec_env.seed(seed)
+    chunk = agent.config.action_horizon if method == "latent" else 1
+    cls = algorithms[algo]
+    gamma = gamma if gamma is not None else (0.97 if method == "latent" else 0.99)
+    log = json.loads((out / "curve.json").read_text()) if resume and \
+        (out / "curve.json").exists() else {"bc_score": None, "points": []}
+    if resume and (out / "last_model.zip").exists():
+        model = cls.load(out / "last_model.zip", env=vec_env, device="cpu")
+        if hasattr(model, "replay_buffer") and (out / "replay_buffer.pkl").exists():
+            model.load_replay_buffer(out / "replay_buffer.pkl")
+        done_steps = log["points"][-1]["env_steps"] if log["points"] else 0
+    else:
+        options = {"gamma": gamma, "seed": seed, "device": "cpu", "verbose": 0}
+        if algo in ("sac", "td3"):
+            options.update(gradient_steps=gradient_steps, learning_starts=0)
+        dict_obs = isinstance(vec_env.observation_space, spaces.Dict)
+        model = cls("MultiInputPolicy" if dict_obs else "MlpPolicy", vec_env, **options)
+        done_steps = 0
+        if algo in ("sac", "td3") and warm_start_steps:
+            done_steps += warm_start(model, vec_env, warm_start_steps, method, latent_bound,
+                                     seed)
+    if log["bc_score"] is None:
+        log["bc_score"] = evaluate(agent, n_episodes=eval_episodes, progress_bar=False).score
+    callback = EvalEveryEnvSteps(agent, method, out, log, eval_freq, eval_episodes,
+                                 done_steps, env_steps, kwargs, progress_bar)
+    remaining = max(0, env_steps - done_steps)
+    model.learn(total_timesteps=max(1, remaining // chunk), callback=callback,
+                reset_num_timesteps=not resume)
+    model.save(out / "last_model.zip")
+    if hasattr(model, "replay_buffer"):
+        model.save_replay_buffer(out / "replay_buffer.pkl")
+    callback.finish()
+    vec_env.close()
+    return log
