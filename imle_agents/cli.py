@@ -1,5 +1,5 @@
-"""The imle command: train, evaluate, export and benchmark policies, collect, inspect
-and replay demos, and serve or record from robots.
+"""The imle command: train, evaluate, fine-tune, export and benchmark policies, collect,
+inspect and replay demos, and serve or record from robots.
 
 Each subcommand is a thin shell over a library function, so everything it does is also
 available from Python.
@@ -136,9 +136,10 @@ def _checkpoint_class(path: str):
     from imle_agents.common.checkpoint import read_meta
     from imle_agents.common.registry import agent_class_named
 
-    cls = agent_class_named(read_meta(path).get("agent_class"))
+    name = read_meta(path).get("agent_class")
+    cls = agent_class_named(name)
     if cls is None:
-        raise SystemExit(f"{path} holds an unknown agent {meta.get('agent_class')!r}")
+        raise SystemExit(f"{path} holds an unknown agent {name!r}")
     return cls
 
 
@@ -298,6 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--candidates", action="store_true",
                    help="export the batched candidate pass (consistency; IMLE and Flow)")
     p.set_defaults(func=cmd_export)
+
+    from imle_agents.finetune.cli import add_parser as add_finetune
+
+    add_finetune(sub)
 
     p = sub.add_parser("bench", help="run a benchmark suite ("
                        + ", ".join(bench_suites()) + "); its own flags follow")

@@ -50,10 +50,7 @@ def untrained(cls, obs_space, config, device: str = "cpu"):
     agent = cls(default_policy(obs_space), observation_space=obs_space, action_space=ACTIONS,
                 device=device, **config)
     for policy in (agent.policy, agent.ema.averaged):
-        policy.action_normalizer.fit_(np.stack([ACTIONS.low, ACTIONS.high]))
-        for key, norm in policy.obs_normalizers.items():
-            sub = agent.obs_spaces[key]
-            norm.fit_(np.stack([sub.low, sub.high]))
+        policy.fit_to_spaces(agent.obs_spaces, ACTIONS)
     return agent
 
 

@@ -220,6 +220,12 @@ class BaseAgent:
         """Forget the agent's own rollout context (histories and planned actions)."""
         self._context = None
 
+    def new_context(self, n_envs: int = 1, deterministic: bool = False) -> PolicyContext:
+        """A fresh rollout context for ``n_envs`` envs, to pass to :meth:`predict` as
+        ``state`` (code that drives the agent beside its own context, e.g. fine-tuning)."""
+        return PolicyContext(n_envs, self.config.obs_horizon, self.seed, deterministic,
+                             self._rng)
+
     @torch.no_grad()
     def predict(self, observation, state: PolicyContext | None = None,
                 episode_start: np.ndarray | None = None, deterministic: bool = False):

@@ -90,6 +90,14 @@ class ChunkPolicy(nn.Module):
         return self.action_normalizer.fitted and all(n.fitted for n in
                                                      self.obs_normalizers.values())
 
+    def fit_to_spaces(self, obs_spaces: dict[str, spaces.Space], action_space: spaces.Box):
+        """Normalisers spanning the spaces' bounds instead of data (benchmarks and tests,
+        where the weights and the statistics do not matter); returns self."""
+        self.action_normalizer.fit_(np.stack([action_space.low, action_space.high]))
+        for key, norm in self.obs_normalizers.items():
+            norm.fit_(np.stack([obs_spaces[key].low, obs_spaces[key].high]))
+        return self
+
     def normalize_obs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Windows (B, T_o, ...) in env units -> the encoder's inputs."""
         out = {k: self.obs_normalizers[k].normalize(obs[k].float()) for k in self.vector_keys}

@@ -112,7 +112,7 @@ class ChunkRunner:
         return np.clip(chunk[first:first + self.t_a], self.low, self.high)
 
 
-class LatentSteeringEnv(gym.Wrapper):
+class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """``env`` driven by ``agent``'s frozen policy; the action is the policy's latent.
 
     :param env: the env the agent was trained for (same spaces).
@@ -129,7 +129,10 @@ class LatentSteeringEnv(gym.Wrapper):
 
     def __init__(self, env: gym.Env, agent, latent_bound: float = 1.5, reward: str = "sum",
                  progress_scale: float = 10.0, ddim_steps: int = 10) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, agent=agent, latent_bound=latent_bound,
+                                                 reward=reward, progress_scale=progress_scale,
+                                                 ddim_steps=ddim_steps)
+        gym.Wrapper.__init__(self, env)
         check_spaces(env, agent)
         if reward not in REWARDS:
             raise InvalidInput(f"reward must be one of {REWARDS}, got {reward!r}")

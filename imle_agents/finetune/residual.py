@@ -24,7 +24,7 @@ class BaseActor:
     def __init__(self, agent) -> None:
         frozen_policy(agent)  # refuses an untrained agent
         self.agent = agent
-        self.state = None
+        self.state = agent.new_context(1, deterministic=True)  # never the agent's own
         self.low, self.high = agent.action_space.low, agent.action_space.high
         self.half = np.where(np.isfinite(self.high - self.low), (self.high - self.low) / 2, 1.0)
         policy = agent.ema.averaged
@@ -56,14 +56,15 @@ class BaseActor:
         return out
 
 
-class ResidualEnv(gym.Wrapper):
+class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """``env`` where ``agent`` acts and the RL action is a bounded residual on top.
 
     :param scale: the largest correction, as a fraction of the action half-range.
     """
 
     def __init__(self, env: gym.Env, agent, scale: float = 0.1) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, agent=agent, scale=scale)
+        gym.Wrapper.__init__(self, env)
         check_spaces(env, agent)
         if not 0 < scale <= 1:
             raise InvalidInput(f"scale must be in (0, 1], got {scale}")

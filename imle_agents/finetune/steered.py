@@ -73,7 +73,8 @@ class SteeredAgent:
         n = len(next(iter(raw.values())))
         ctx = state if state is not None else self._context
         if not isinstance(ctx, dict) or len(ctx["envs"]) != n:
-            ctx = {"envs": [self._fresh() for _ in range(n)], "base": None}
+            ctx = {"envs": [self._fresh() for _ in range(n)],
+                   "base": self.agent.new_context(n, deterministic=True)}
         starts = np.zeros(n, bool) if episode_start is None else \
             np.asarray(episode_start, bool).reshape(-1)
         for i in np.flatnonzero(starts):

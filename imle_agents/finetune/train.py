@@ -21,8 +21,10 @@ from imle_agents.finetune.steered import METHODS, sb3_algorithms
 from imle_gym.errors import InvalidInput
 
 
-def make_env_fn(checkpoint: str, method: str, seed: int, **wrapper_kwargs):
-    """A picklable factory (for SubprocVecEnv): loads the agent inside the worker."""
+def make_env_fn(checkpoint: str, method: str, seed: int, worker: bool = False,
+                **wrapper_kwargs):
+    """A picklable factory: loads the agent where the env is made. ``worker``: it runs in
+    a SubprocVecEnv process, which then uses one torch thread (the learner keeps its)."""
 
     def make():
         import torch
@@ -30,7 +32,8 @@ def make_env_fn(checkpoint: str, method: str, seed: int, **wrapper_kwargs):
         from imle_agents.common.checkpoint import read_meta
         from imle_agents.common.registry import agent_class_named
 
-        torch.set_num_threads(1)
+        if worker:
+            torch.set_num_threads(1)
         agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
                                                                               device="cpu")
         return wrap(imle_gym.make(agent.env_id, **agent.env_kwargs), agent, method,
@@ -97,7 +100,8 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
     agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
                                                                           device="cpu")
     kwargs = {"latent_bound": latent_bound, "reward": reward, "scale": scale}
-    fns = [make_env_fn(checkpoint, method, seed + i, **kwargs) for i in range(n_envs)]
+    fns = [make_env_fn(checkpoint, method, seed + i, worker=n_envs > 1, **kwargs)
+           for i in range(n_envs)]
     vec_env = DummyVecEnv(fns) if n_envs == 1 else SubprocVecEnv(fns)
     vec_env.seed(seed)
     chunk = agent.config.action_horizon if method == "latent" else 1

@@ -49,15 +49,15 @@ def test_help_names_every_command_and_every_bench_suite(capsys):
     parser = build_parser()
     commands = parser._subparsers._group_actions[0].choices
     description = parser.description
-    for verb in ("train", "evaluate", "export", "benchmark", "collect", "inspect", "replay",
-                 "serve", "record"):
+    for verb in ("train", "evaluate", "fine-tune", "export", "benchmark", "collect",
+                 "inspect", "replay", "serve", "record"):
         assert verb in description
-    assert set(commands) == {"demo", "train", "eval", "export", "bench", "collect", "serve",
-                             "record", "info", "replay"}
-    help_text = commands["bench"].format_help()
+    assert set(commands) == {"demo", "train", "eval", "export", "finetune", "bench", "collect",
+                             "serve", "record", "info", "replay"}
+    help_text = "".join(commands["bench"].format_help().split())  # wrapped at hyphens
     for script in Path(bench.__path__[0]).glob("*.py"):
         if script.stem not in ("common", "__init__"):
-            assert script.stem.replace("_", "-") in " ".join(help_text.split())
+            assert script.stem.replace("_", "-") in help_text
 
 
 def test_a_bad_config_value_is_one_line_but_a_bug_keeps_its_traceback(tmp_path, capsys,

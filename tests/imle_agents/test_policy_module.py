@@ -24,9 +24,10 @@ def test_a_checkpoint_written_before_chunkpolicy_loads_and_predicts_the_same(nam
     assert isinstance(agent.policy, ChunkPolicy) and agent.policy.fitted
     obs = np.array(reference["obs"], np.float32)
     action, _ = agent.predict(obs, deterministic=True)
-    np.testing.assert_allclose(action, reference["predict_deterministic"], rtol=0, atol=1e-5)
+    # Env units (0..512): float32 rounding of another thread count stays under 1e-3.
+    np.testing.assert_allclose(action, reference["predict_deterministic"], rtol=0, atol=1e-3)
     np.testing.assert_allclose(agent.sample(obs[0], n=3, seed=0), reference["sample_seed0"],
-                               rtol=0, atol=1e-5)
+                               rtol=0, atol=1e-3)
     assert agent.num_steps == 3 and agent.optimizer.state  # it can resume training
 
 
@@ -65,10 +66,7 @@ def _fitted(cls, obs_space, action_space, **config):
     agent = cls(policy, observation_space=obs_space, action_space=action_space, seed=0,
                 device="cpu", down_dims=(16, 32), n_groups=4, **config)
     for p in (agent.policy, agent.ema.averaged):
-        p.action_normalizer.fit_(np.stack([action_space.low, action_space.high]))
-        for key, norm in p.obs_normalizers.items():
-            sub = agent.obs_spaces[key]
-            norm.fit_(np.stack([sub.low, sub.high]))
+        p.fit_to_spaces(agent.obs_spaces, action_space)
     return agent
 
 

@@ -1,0 +1,107 @@
+"""RL fine-tuning on Push-T (state): the gain of latent steering and of a residual over
+behaviour cloning, in env steps (primitive steps of the env, never SB3 timesteps).
+
+    imle bench finetune-pusht [--seeds 0] [--env-steps 200000] [--residual-env-steps N]
+
+Protocol (docs/finetune.md): BC with IMLE from 20 of the shipped demos for 3,000
+gradient steps (score s0, UNet 32/64/128); BC from all 200 demos for the same steps (the
+second bar to clear); then, per RL seed, SAC over the latent (bound 1.5, progress
+reward, discount 0.97 per chunk, 2 updates per chunk, 2,000 chunks of base-policy warm
+start) and SAC over a residual (10% of the half-range). Scores on the 50 test seeds
+from 100000. Every stage writes its result and is skipped when that result exists, so
+the suite resumes where it stopped (``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import imle_gym
+from imle_agents import IMLEAgent
+from imle_agents.bench.common import machine, markdown_table, write_results
+from imle_agents.evaluation import evaluate
+from imle_agents.finetune.train import finetune
+from imle_gym import demos as demo_store
+from imle_gym.demos.shipped import shipped_demos
+
+BC = {"down_dims": (32, 64, 128), "learning_rate": 3e-4, "warmup_steps": 200,
+      "candidate_autocast": True}
+
+
+def bc(out: Path, n_demos: int, steps: int, seed: int = 0) -> dict:
+    """Train (once) and score a BC agent on ``n_demos`` shipped demos."""
+    path, result = out / f"bc_{n_demos}.zip", out / f"bc_{n_demos}.json"
+    if result.exists():
+        return json.loads(result.read_text())
+    demos = demo_store.load(shipped_demos("pusht"))
+    if n_demos < len(demos):
+        demos = demos.subset(n_demos, seed=seed)
+    agent = IMLEAgent("MlpPolicy", imle_gym.make("imle/PushT-v0"), seed=seed, **BC)
+    start = time.perf_counter()
+    agent.learn(demos, n_steps=steps, progress_bar=True)
+    minutes = (time.perf_counter() - start) / 60
+    agent.save(path)
+    score = evaluate(agent, n_episodes=50, progress_bar=False)
+    data = {"demos": n_demos, "steps": steps, "train_minutes": minutes,
+            "score": score.score, "success_rate": score.success_rate}
+    result.write_text(json.dumps(data, indent=2))
+    return data
+
+
+def rl(out: Path, method: str, seed: int, env_steps: int, eval_freq: int) -> dict:
+    folder = out / f"{method}_seed{seed}"
+    done = folder / "done.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    start = time.perf_counter()
+    log = finetune(out / "bc_20.zip", folder, method=method, env_steps=env_steps,
+                   eval_freq=eval_freq, seed=seed, resume=(folder / "curve.json").exists())
+    minutes = (time.perf_counter() - start) / 60
+    best = max(log["points"], key=lambda p: p["score"])
+    data = {"method": method, "seed": seed, "env_steps": env_steps, "minutes": minutes,
+            "env_steps_per_s": env_steps / max(1e-9, minutes * 60), "bc": log["bc_score"],
+            "final": log["points"][-1]["score"], "best": best["score"],
+            "best_at": best["env_steps"], "curve": log["points"]}
+    done.write_text(json.dumps(data, indent=2))
+    return data
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", default="0", help="RL seeds, comma-separated")
+    parser.add_argument("--bc-steps", type=int, default=3000)
+    parser.add_argument("--env-steps", type=int, default=200_000)
+    parser.add_argument("--residual-env-steps", type=int, default=50_000)
+    parser.add_argument("--eval-freq", type=int, default=20_000)
+    parser.add_argument("--out", default="results/finetune_pusht")
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bc20, bc200 = bc(out, 20, args.bc_steps), bc(out, 200, args.bc_steps)
+    runs = []
+    for seed in (int(s) for s in args.seeds.split(",")):
+        runs.append(rl(out, "latent", seed, args.env_steps, args.eval_freq))
+        runs.append(rl(out, "residual", seed, args.residual_env_steps,
+                       min(args.eval_freq, args.residual_env_steps)))
+    rows = [["BC, 20 demos (s0)", f"{args.bc_steps:,} grad steps", "-",
+             f"{bc20['score']:.3f}", f"{bc20['success_rate']:.0%}", "-"],
+            ["BC, 200 demos", f"{args.bc_steps:,} grad steps", "-", f"{bc200['score']:.3f}",
+             f"{bc200['success_rate']:.0%}", "-"]]
+    for r in runs:
+        last = r["curve"][-1]
+        rows.append([f"{r['method']} SAC, seed {r['seed']}", f"{r['env_steps']:,} env steps",
+                     f"{r['best']:.3f} at {r['best_at']:,}", f"{r['final']:.3f}",
+                     f"{last['success_rate']:.0%}", f"{r['env_steps_per_s']:.0f}"])
+    table = markdown_table(["run", "budget", "best score (env steps)", "final score",
+                            "final success", "env steps/s"], rows)
+    table += (f"\n\nPush-T state, 50 test seeds from 100000; {machine()['cpu']}, "
+              f"{machine()['date']}.")
+    write_results(out, "finetune_pusht", table, {"machine": machine(), "bc_20": bc20,
+                                                 "bc_200": bc200, "runs": runs})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,171 @@
+"""RL fine-tuning through Stable-Baselines3: the wrappers, SteeredAgent, imle finetune."""
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import imle_gym
+from imle_agents import IMLEAgent
+from imle_agents.finetune import LatentSteeringEnv, ResidualEnv, SteeredAgent
+from imle_gym.errors import InvalidInput
+
+from .test_agent import toy_modes
+
+CKPT = Path(__file__).resolve().parent.parent / "data/pusht_imle_format1.zip"
+
+
+class ToyModesEnv(gym.Env):
+    """One step per episode: observe x, act a; reward 1 only near the 20% mode of
+    :func:`toy_modes` (a = -1 + 0.3 x)."""
+
+    observation_space = spaces.Box(-1, 1, (1,), np.float32)
+    action_space = spaces.Box(-3, 3, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = np.float32(self.np_random.uniform(-1, 1))
+        return np.array([self.x], np.float32), {}
+
+    def step(self, action):
+        reward = float(abs(float(action[0]) - (-1 + 0.3 * self.x)) < 0.25)
+        return np.array([self.x], np.float32), reward, True, False, {}
+
+
+class EndsAtThirdStep(gym.Env):
+    """Push-T's spaces; terminates at the third step, reward 1 per step."""
+
+    def __init__(self):
+        env = imle_gym.make("imle/PushT-v0")
+        self.observation_space, self.action_space = env.observation_space, env.action_space
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self.observation_space.sample(), 1.0, self.t == 3, False, {}
+
+
+@pytest.fixture(scope="module")
+def toy_agent():
+    return IMLEAgent(
+        "MlpPolicy", observation_space=ToyModesEnv.observation_space,
+        action_space=ToyModesEnv.action_space, seed=0, backbone="mlp", obs_horizon=1,
+        pred_horizon=1, action_horizon=1, mlp_hidden=(64, 64), batch_size=20,
+        learning_rate=1e-3, warmup_steps=20, valid_fraction=0.0, ema_decay=0.9,
+    ).learn(toy_modes(), n_steps=600)
+
+
+def mean_reward(predict, n=200, seed=0) -> float:
+    env, total = ToyModesEnv(), 0.0
+    for i in range(n):
+        obs, _ = env.reset(seed=seed + i)
+        total += env.step(predict(obs))[1]
+    return total / n
+
+
+def test_sac_over_the_latent_finds_the_rare_mode_that_bc_visits_one_time_in_five(toy_agent):
+    from stable_baselines3 import SAC
+
+    bc = mean_reward(lambda obs: toy_agent.predict(obs)[0])
+    assert bc < 0.2  # BC keeps the rare mode (test_agent.py) but samples it rarely: 2.5%
+    # That mode lies in the latent's tail (near z = -1.5 to -2), so the bound is wider
+    # than DSRL's 1.5 here.
+    env = LatentSteeringEnv(ToyModesEnv(), toy_agent, latent_bound=2.5)
+    model = SAC("MlpPolicy", env, seed=0, learning_starts=100, learning_rate=1e-3,
+                device="cpu")
+    model.learn(3000)
+    steered = SteeredAgent(toy_agent, model, latent_bound=2.5)
+    assert mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0]) >= 0.9
+
+
+def test_both_wrappers_pass_the_env_checkers():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    for wrapper in (LatentSteeringEnv, ResidualEnv):
+        env = wrapper(imle_gym.make("imle/PushT-v0"), agent)
+        check_env(env, skip_render_check=True)
+        sb3_check_env(env, warn=False)
+    assert LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), agent).action_space.shape == (32,)
+
+
+def test_a_termination_inside_a_chunk_ends_the_step_with_the_rewards_so_far():
+    env = LatentSteeringEnv(EndsAtThirdStep(), IMLEAgent.load(CKPT, device="cpu"))
+    env.reset(seed=0)
+    _, reward, terminated, _, info = env.step(np.zeros(32, np.float32))
+    assert terminated and info["env_steps"] == 3 and info["step_rewards"] == [1.0] * 3
+    assert reward == 3.0
+
+
+@pytest.mark.parametrize("method", ["latent", "residual"])
+def test_steered_agent_save_and_load_act_the_same(tmp_path, method):
+    from stable_baselines3 import SAC
+
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    wrapper = LatentSteeringEnv if method == "latent" else ResidualEnv
+    model = SAC("MlpPolicy", wrapper(imle_gym.make("imle/PushT-v0"), agent), seed=0,
+                learning_starts=0, device="cpu")
+    model.learn(10)
+    steered = SteeredAgent(agent, model, method)
+    loaded = SteeredAgent.load(steered.save(tmp_path / "steered.zip"))
+    env = imle_gym.make("imle/PushT-v0")
+    obs, _ = env.reset(seed=3)
+    for _ in range(10):  # across a re-plan
+        a, _ = steered.predict(obs, deterministic=True)
+        b, _ = loaded.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(a, b)
+        obs = env.step(a)[0]
+
+
+def test_bad_input_is_refused_clearly():
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    with pytest.raises(InvalidInput, match="spaces"):
+        LatentSteeringEnv(imle_gym.make("imle/PushT-v0", obs_type="keypoints"), agent)
+    env = LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), agent)
+    env.reset(seed=0)
+    with pytest.raises(InvalidInput, match="latent has shape"):
+        env.step(np.zeros(5, np.float32))
+    fresh = IMLEAgent("MlpPolicy", imle_gym.make("imle/PushT-v0"))
+    with pytest.raises(InvalidInput, match="untrained"):
+        LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), fresh)
+
+
+def test_finetune_command_runs_evaluates_and_resumes(tmp_path, capsys):
+    import json
+
+    from imle_agents.cli import main
+
+    args = ["finetune", str(CKPT), "--out", str(tmp_path / "ft"), "--env-steps", "400",
+            "--eval-freq", "200", "--eval-episodes", "2", "--warm-start", "20"]
+    main(args)
+    assert "behaviour cloning" in capsys.readouterr().out
+    for name in ("best.zip", "last.zip", "curve.png", "curve.json"):
+        assert (tmp_path / "ft" / name).exists()
+    main([*args[:5], "800", *args[6:], "--resume"])
+    steps = [p["env_steps"] for p in json.loads((tmp_path / "ft/curve.json").read_text())
+             ["points"]]
+    assert steps == sorted(steps) and steps[-1] >= 700
+    main(["eval", str(tmp_path / "ft/best.zip"), "--episodes", "2", "--n-envs", "2"])
+
+
+def test_the_latent_wrapper_runs_in_subprocess_vector_envs():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from imle_agents.finetune.train import make_env_fn
+
+    envs = SubprocVecEnv([make_env_fn(str(CKPT), "latent", seed=i, worker=True)
+                          for i in range(2)])
+    try:
+        obs = envs.reset()
+        obs, rewards, dones, infos = envs.step(np.zeros((2, 32), np.float32))
+        assert obs.shape == (2, 10) and [i["env_steps"] for i in infos] == [8, 8]
+    finally:
+        envs.close()
