@@ -125,8 +125,9 @@ def fault_latencies(repeats: int) -> dict:
     """How soon the link reacts to a dead peer (the figures the tests do not time):
 
     - watchdog: a controlling client stops sending mid-episode (its commands cease, as
-      when its process is killed); seconds until the server holds the robot, past the
-      ``--watchdog`` timeout of 0.3 s (a second client polls ``status``);
+      when its process is killed); the time from sending its last command until the
+      server holds the robot, past the ``--watchdog`` timeout of 0.3 s (a second client
+      polls ``status`` every 5 ms);
     - dead server: the server is killed with SIGKILL; seconds until the client's next
       step raises ``RobotConnectionError`` with ``timeout_s`` = 1 s.
     """
@@ -137,8 +138,8 @@ def fault_latencies(repeats: int) -> dict:
             port = env.client.endpoint.rsplit(":", 1)[1]
             env.reset()
             for _ in range(3):
+                stopped = time.monotonic()  # when the last command is sent
                 env.step(np.zeros(7, np.float32))
-            stopped = time.monotonic()  # no command from here on
             observer = RobotClient(f"127.0.0.1:{port}", TOKEN, timeout_s=1.0)  # status only
             while observer.request("status").fields["watchdog_trips"] == 0:
                 if time.monotonic() - stopped > 10:
