@@ -99,11 +99,13 @@ class Trainer:
 
     def fit_normalizers(self, train: demo_store.DemoDataset) -> None:
         """Fit the policy's normalisers on the training split; the EMA copy gets them too."""
-        agent = self.agent
-        for policy in (agent.policy, agent.ema.averaged):
-            policy.action_normalizer.fit_(np.concatenate([e.actions for e in train.episodes]))
-            for key, norm in policy.obs_normalizers.items():
-                norm.fit_(np.concatenate([e.obs[agent.demo_keys[key]] for e in train.episodes]))
+        agent, policy = self.agent, self.agent.policy
+        policy.action_normalizer.fit_(np.concatenate([e.actions for e in train.episodes]))
+        for key, norm in policy.obs_normalizers.items():
+            norm.fit_(np.concatenate([e.obs[agent.demo_keys[key]] for e in train.episodes]))
+        ema = agent.ema.averaged  # the same statistics, copied rather than fitted again
+        ema.action_normalizer.load_state_dict(policy.action_normalizer.state_dict())
+        ema.obs_normalizers.load_state_dict(policy.obs_normalizers.state_dict())
 
     # -- the loop ----------------------------------------------------------------------
     def loop(self, run: Run, progress_bar: bool, log_interval: int) -> None:
