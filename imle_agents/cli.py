@@ -1,5 +1,5 @@
 """The imle command: train, evaluate, fine-tune, export and benchmark policies, collect,
-inspect and replay demos, and serve or record from robots.
+inspect, replay, import and export demos, and serve or record from robots.
 
 Each subcommand is a thin shell over a library function, so everything it does is also
 available from Python.
@@ -352,6 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yes", action="store_true", help="keep every episode without asking")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_record)
+
+    from imle_agents.demo_files_cli import add_parsers as add_demo_file_commands
+
+    add_demo_file_commands(sub, _parse_kwargs)
 
     p = sub.add_parser("info", help="summarise a demo file")
     p.add_argument("file")

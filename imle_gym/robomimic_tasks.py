@@ -67,3 +67,20 @@ def flat_state(obs: dict[str, np.ndarray], task: Task) -> np.ndarray:
         raise MissingKey(f"{task.env_id} state needs observation keys {list(task.low_dim_keys)}; "
                          f"missing {missing} (the file has {sorted(obs)})")
     return np.concatenate([np.asarray(obs[k], np.float32) for k in task.low_dim_keys], axis=-1)
+
+
+#: Values per robot of the per-robot low-dim keys (eef_pos, eef_quat xyzw, gripper_qpos).
+ROBOT_KEY_SIZES = (3, 4, 2)
+
+
+def split_state(state: np.ndarray, task: Task) -> dict[str, np.ndarray]:
+    """The inverse of :func:`flat_state`: the ``state`` vector(s) (last axis) back into
+    robomimic's low-dim keys; ``object`` takes what the robots' keys leave."""
+    state = np.asarray(state, np.float32)
+    robot_size = sum(ROBOT_KEY_SIZES) * task.n_robots
+    if state.shape[-1] <= robot_size:
+        raise MissingKey(f"a {task.env_id} state has more than {robot_size} values "
+                         f"(robots, then object), got {state.shape[-1]}")
+    sizes = list(ROBOT_KEY_SIZES) * task.n_robots + [state.shape[-1] - robot_size]
+    parts = np.split(state, np.cumsum(sizes)[:-1], axis=-1)
+    return dict(zip(task.low_dim_keys, parts))

@@ -165,9 +165,12 @@ class DemoDataset(Sequence):
 
 
 def gym_env_of(env_meta: dict[str, Any]) -> tuple[str | None, dict[str, Any]]:
-    """(env id, make kwargs) for a file's ``env_args``. A robosuite-type file (robomimic's
-    own) names robosuite's task, mapped to our id, and its robosuite arguments travel
-    whole as ``robosuite_kwargs``."""
+    """(env id, make kwargs) for a file's ``env_args``. Our robomimic-task files name our
+    env beside robomimic's (``imle_env_args``), which wins. A robosuite-type file of
+    robomimic's own names robosuite's task, mapped to our id, and its robosuite arguments
+    travel whole as ``robosuite_kwargs``."""
+    if env_meta.get("imle"):
+        return env_meta["imle"].get("env_name"), dict(env_meta["imle"]["env_kwargs"])
     name = env_meta.get("env_name")
     kwargs = dict(env_meta.get("env_kwargs") or {})
     if env_meta.get("type") == store.ROBOSUITE_TYPE and name:
@@ -222,10 +225,36 @@ def load(path: str | os.PathLike, filter_key: str | None = None,
     :param obs_keys: observation keys to read (default all); asking for a key the file
         lacks is a ``KeyError`` that lists the keys it has.
     """
-    episodes, env_meta, masks = store.read(path, filter_key, obs_keys)
+    read_keys = obs_keys
+    env_meta = store.read_meta(path)
+    if env_meta.get("type") == store.ROBOSUITE_TYPE and obs_keys is not None and \
+            "state" in obs_keys:
+        read_keys = _state_from_low_dim_keys(obs_keys, env_meta["env_name"])
+    episodes, env_meta, masks = store.read(path, filter_key, read_keys)
     if env_meta.get("type") == store.ROBOSUITE_TYPE:
         episodes = [_with_flat_state(e, env_meta["env_name"]) for e in episodes]
+    if read_keys is not obs_keys:
+        episodes = [_only(e, obs_keys) for e in episodes]
     return DemoDataset(episodes, env_meta, masks, Path(path))
+
+
+def _state_from_low_dim_keys(obs_keys: Sequence[str], env_name: str | None) -> list[str]:
+    """The keys to read from a robosuite-type file for ``obs_keys`` with ``state`` in it:
+    the task's low-dim keys stand in for ``state``, which is built from them."""
+    from imle_gym.robomimic_tasks import BY_ROBOSUITE_NAME
+
+    task = BY_ROBOSUITE_NAME.get(env_name or "")
+    if task is None:
+        return list(obs_keys)
+    return sorted({k for k in obs_keys if k != "state"} | set(task.low_dim_keys))
+
+
+def _only(episode: Episode, keys: Sequence[str]) -> Episode:
+    def pick(obs):
+        return None if obs is None else {k: obs[k] for k in keys if k in obs}
+
+    return Episode(episode.actions, pick(episode.obs), episode.rewards, episode.dones,
+                   episode.states, episode.attrs, episode.name, pick(episode.next_obs))
 
 
 def _with_flat_state(episode: Episode, env_name: str | None) -> Episode:
@@ -238,5 +267,8 @@ def _with_flat_state(episode: Episode, env_name: str | None) -> Episode:
             k in episode.obs for k in task.low_dim_keys):
         return episode
     obs = {**episode.obs, "state": flat_state(episode.obs, task)}
+    next_obs = episode.next_obs
+    if next_obs is not None and all(k in next_obs for k in task.low_dim_keys):
+        next_obs = {**next_obs, "state": flat_state(next_obs, task)}
     return Episode(episode.actions, obs, episode.rewards, episode.dones, episode.states,
-                   episode.attrs, episode.name)
+                   episode.attrs, episode.name, next_obs)

@@ -16,6 +16,8 @@ class Episode:
     robomimic's ``"robot0_eef_pos"`` ...) to an array ``(N, ...)``; ``obs[k][t]`` is what
     the policy saw when it chose ``actions[t]``. ``states[t]`` is the simulator state at
     that moment (what ``reset(options={"reset_to_state": ...})`` accepts).
+    ``next_obs[k][t]``, where recorded, is what followed ``actions[t]`` (robomimic's
+    ``next_obs``): ``obs`` shifted by one step, with the episode's final observation last.
     """
 
     actions: np.ndarray
@@ -25,6 +27,7 @@ class Episode:
     states: np.ndarray | None = None
     attrs: dict[str, Any] = field(default_factory=dict)
     name: str = ""
+    next_obs: dict[str, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return int(len(self.actions))
@@ -32,15 +35,19 @@ class Episode:
     @classmethod
     def from_steps(cls, obs: list[dict[str, np.ndarray]], actions: list, rewards: list,
                    dones: list, states: list | None = None,
-                   attrs: dict[str, Any] | None = None) -> Episode:
-        """Stack per-step records (one obs dict per step) into an episode."""
+                   attrs: dict[str, Any] | None = None,
+                   final_obs: dict[str, np.ndarray] | None = None) -> Episode:
+        """Stack per-step records (one obs dict per step) into an episode; with
+        ``final_obs`` (what the last action led to) it also holds ``next_obs``."""
+        next_obs = None if final_obs is None else {
+            k: np.stack([o[k] for o in obs[1:]] + [final_obs[k]]) for k in obs[0]}
         return cls(
             actions=np.stack([np.asarray(a, np.float32) for a in actions]),
             obs={k: np.stack([o[k] for o in obs]) for k in obs[0]},
             rewards=np.array(rewards, dtype=np.float32),
             dones=np.array(dones, dtype=np.uint8),
             states=None if states is None else np.stack(states),
-            attrs=dict(attrs or {}))
+            attrs=dict(attrs or {}), next_obs=next_obs)
 
     @property
     def success(self) -> bool | None:
@@ -58,6 +65,7 @@ class Episode:
             raise ValueError(f"{where}: actions must be (N, action_dim), got {self.actions.shape}")
         arrays = {"rewards": self.rewards, "dones": self.dones, "states": self.states}
         arrays.update({f"obs/{k}": v for k, v in self.obs.items()})
+        arrays.update({f"next_obs/{k}": v for k, v in (self.next_obs or {}).items()})
         for key, arr in arrays.items():
             if arr is not None and len(arr) != n:
                 raise ValueError(f"{where}: {key} has {len(arr)} steps but actions has {n}")

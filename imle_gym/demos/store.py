@@ -5,10 +5,13 @@
     data/                 attrs: total, env_args (JSON: env_name, type, env_kwargs)
       demo_<i>/           attrs: num_samples (+ seed, expert, success, model_file ...)
         actions (N, A)  rewards (N,)  dones (N,)  states (N, S)  obs/<key> (N, ...)
+        next_obs/<key> (N, ...)   where recorded
     mask/<filter_key>     names of demos (bytes), e.g. train / valid
 
 robomimic names the env type ``type`` inside ``env_args`` (1 robosuite, 2 gym); we write
 that key so robomimic's tools read our files, and accept ``env_type`` on reading too.
+Files of the robomimic tasks are written in robomimic's own form (robosuite type, its
+observation keys, ``model_file``; :mod:`imle_gym.demos.robomimic_layout`).
 Writes go to a temporary file beside the target that is renamed into place when complete,
 so a crash never leaves a half-written file under the real name.
 """
@@ -25,6 +28,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from imle_gym.demos import robomimic_layout
 from imle_gym.demos.episode import Episode
 from imle_gym.errors import InvalidInput, MissingKey
 
@@ -68,7 +72,14 @@ class DemoWriter:
         self.partial = self.path.with_name(self.path.name + ".partial")
         self._file = h5py.File(self.partial, "w")
         self._data = self._file.create_group("data")
-        env_args = {"env_name": env_id, "type": env_type, "env_kwargs": env_kwargs or {}}
+        # A robomimic task's file is robomimic's: robosuite's name and kwargs, our env aside.
+        self._robomimic_env = env_id if env_type == GYM_TYPE and \
+            robomimic_layout.is_robomimic_task(env_id) else None
+        if self._robomimic_env:
+            env_args, ours = robomimic_layout.file_env_args(env_id, env_kwargs)
+            self._data.attrs[robomimic_layout.IMLE_ENV_ATTR] = json.dumps(ours)
+        else:
+            env_args = {"env_name": env_id, "type": env_type, "env_kwargs": env_kwargs or {}}
         self._data.attrs["env_args"] = json.dumps(env_args)
         for key, value in (attrs or {}).items():
             self._data.attrs[key] = value
@@ -78,6 +89,8 @@ class DemoWriter:
     def add(self, episode: Episode) -> str:
         """Write one episode as the next ``demo_<i>`` and flush it to disk."""
         name = f"demo_{len(self._names)}"
+        if self._robomimic_env:
+            episode = robomimic_layout.robomimic_episode(episode, self._robomimic_env)
         episode.check(where=name)
         group = self._data.create_group(name)
         group.attrs["num_samples"] = len(episode)
@@ -88,11 +101,15 @@ class DemoWriter:
             value = getattr(episode, key)
             if value is not None:
                 group.create_dataset(key, data=value)
-        obs = group.create_group("obs")
-        for key, value in episode.obs.items():
-            # Images compress ~20x losslessly; low-dim arrays are too small to bother.
-            compress = {"compression": "gzip", "compression_opts": 4} if value.ndim >= 3 else {}
-            obs.create_dataset(key, data=value, **compress)
+        for group_name, arrays in (("obs", episode.obs), ("next_obs", episode.next_obs)):
+            if arrays is None:
+                continue
+            obs = group.create_group(group_name)
+            for key, value in arrays.items():
+                # Images compress ~20x losslessly; low-dim arrays are too small to bother.
+                compress = ({"compression": "gzip", "compression_opts": 4} if value.ndim >= 3
+                            else {})
+                obs.create_dataset(key, data=value, **compress)
         self._names.append(name)
         self._total += len(episode)
         self._data.attrs["total"] = self._total
@@ -158,6 +175,13 @@ def read_env_meta(data: h5py.Group, path: Path) -> dict[str, Any]:
         raise DemoFileError(f"{path}: data.attrs['env_args'] is not valid JSON: {err}") from err
     meta.setdefault("type", meta.pop("env_type", None))
     meta.setdefault("env_kwargs", {})
+    try:
+        ours = robomimic_layout.read_imle_env_args(data.attrs.get(robomimic_layout.IMLE_ENV_ATTR))
+    except (TypeError, json.JSONDecodeError) as err:
+        raise DemoFileError(f"{path}: data.attrs[{robomimic_layout.IMLE_ENV_ATTR!r}] is not "
+                            f"valid JSON: {err}") from err
+    if ours is not None:
+        meta["imle"] = ours
     return meta
 
 
@@ -166,6 +190,13 @@ def read_meta(path: str | os.PathLike) -> dict[str, Any]:
     path = Path(path)
     with _open(path) as f:
         return read_env_meta(_data_group(f, path), path)
+
+
+def read_attrs(path: str | os.PathLike) -> dict[str, Any]:
+    """The file's own attributes (``data.attrs``: ``env_args``, ``total``, ``fps`` ...)."""
+    path = Path(path)
+    with _open(path) as f:
+        return {k: _plain(v) for k, v in _data_group(f, path).attrs.items()}
 
 
 def _data_group(f: h5py.File, path: Path) -> h5py.Group:
@@ -191,10 +222,13 @@ def _read_episode(group: h5py.Group, name: str, obs_keys, path: Path) -> Episode
             + (" (image keys can be re-rendered from states: see DemoDataset.render_obs)"
                if "states" in group else "")
         )
+    next_group = group.get("next_obs")
+    next_keys = [k for k in keys if next_group is not None and k in next_group]
     try:
         episode = Episode(
             actions=group["actions"][()],
             obs={k: obs_group[k][()] for k in keys},
+            next_obs={k: next_group[k][()] for k in next_keys} if next_keys else None,
             rewards=group["rewards"][()] if "rewards" in group else None,
             dones=group["dones"][()] if "dones" in group else None,
             states=group["states"][()] if "states" in group else None,

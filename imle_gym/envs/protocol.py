@@ -41,3 +41,11 @@ def require_stateful(env, purpose: str) -> StatefulEnv:
         raise InvalidInput(f"{purpose} needs an env with {missing} (imle_gym.envs.protocol."
                            f"StatefulEnv); {type(inner).__name__} has none of them")
     return inner
+
+
+def recording_attrs(env) -> dict[str, Any]:
+    """Per-episode attributes a demo file should keep, from the optional
+    ``env.unwrapped.recording_attrs()`` (the robomimic tasks: the episode's ``model_file``,
+    as robomimic's datasets store it); empty for envs without it."""
+    method = getattr(env.unwrapped, "recording_attrs", None)
+    return dict(method()) if callable(method) else {}

@@ -12,7 +12,7 @@ from tqdm.auto import tqdm
 
 import imle_gym
 from imle_gym.demos.episode import Episode
-from imle_gym.envs.protocol import require_stateful
+from imle_gym.envs.protocol import recording_attrs, require_stateful
 from imle_gym.experts import make_expert
 
 
@@ -30,6 +30,7 @@ def run_episode(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None
     sim = require_stateful(env, "collecting expert demos")
     obs, info = env.reset(seed=seed)
     expert.reset(seed=seed)
+    extra = recording_attrs(env)
     steps: list[tuple] = []
     terminated = truncated = False
     while not (terminated or truncated):
@@ -44,7 +45,8 @@ def run_episode(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None
         list(obs_rows), actions, rewards, dones, list(states),
         attrs={"seed": int(seed), "expert": type(expert).__name__,
                "strategy": expert.strategy, "success": bool(info.get("is_success", False)),
-               "max_reward": float(max(rewards))})
+               "max_reward": float(max(rewards)), **extra},
+        final_obs=obs_to_dict(obs, obs_type))
 
 
 def _job(args) -> Episode:

@@ -123,7 +123,8 @@ def record(env: gym.Env, teleop: TeleopSource, writer: DemoWriter, n_episodes: i
                 list(obs_rows), actions, rewards, dones,
                 attrs={"teleop": type(teleop).__name__, "success": summary["success"],
                        "max_reward": summary["max_reward"],
-                       **({"seed": episode_seed} if episode_seed is not None else {})}))
+                       **({"seed": episode_seed} if episode_seed is not None else {})},
+                final_obs=obs_to_dict(obs, obs_type)))
             summary["kept"] = True
         summaries.append(summary)
         attempt += 1

@@ -161,3 +161,83 @@ def test_without_robosuite_the_env_names_the_extra(tmp_path):
         imle_gym.make("imle/Can-v0")
     with pytest.raises(ImportError, match=r"imle-policy\[robomimic\]"):
         make_from_demo_file(write_robomimic_lift(tmp_path / "lift_ph.hdf5"))
+
+
+def can_episode(n, seed):
+    """An episode as the Can env's ``state`` obs type records it (23 values)."""
+    rng = np.random.default_rng(seed)
+    obs = [{"state": rng.normal(size=23).astype(np.float32)} for _ in range(n)]
+    final = {"state": rng.normal(size=23).astype(np.float32)}
+    return demos.Episode.from_steps(obs, rng.uniform(-1, 1, (n, 7)), np.r_[np.zeros(n - 1), 1],
+                                    np.r_[np.zeros(n - 1), 1], [rng.normal(size=71)] * n,
+                                    attrs={"seed": seed, "model_file": "<mujoco/>"},
+                                    final_obs=final)
+
+
+def test_our_robomimic_task_files_are_written_in_robomimics_form(tmp_path):
+    episodes = [can_episode(6 + i, i) for i in range(3)]
+    path = demos.save(tmp_path / "can.hdf5", episodes, "imle/Can-v0", {"obs_type": "state"},
+                      masks={"train": ["demo_0", "demo_1"], "valid": ["demo_2"]})
+    with h5py.File(path, "r") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        demo = f["data/demo_1"]
+        assert sorted(demo["obs"]) == ["object", "robot0_eef_pos", "robot0_eef_quat",
+                                       "robot0_gripper_qpos"]
+        assert sorted(demo["next_obs"]) == sorted(demo["obs"])
+        assert demo["obs/object"].shape == (7, 14) and demo.attrs["model_file"] == "<mujoco/>"
+        np.testing.assert_array_equal(demo["next_obs/robot0_eef_pos"][:-1],
+                                      demo["obs/robot0_eef_pos"][1:])
+        np.testing.assert_array_equal(demo["next_obs/object"][-1],
+                                      episodes[1].next_obs["state"][-1, 9:])
+    assert env_args["env_name"] == "PickPlaceCan" and env_args["type"] == 1
+    kwargs = env_args["env_kwargs"]
+    assert kwargs["controller_configs"]["type"] == "OSC_POSE"  # robomimic's old format
+    assert kwargs["robots"] == ["Panda"] and kwargs["control_freq"] == 20
+    assert kwargs["reward_shaping"] is False and kwargs["use_camera_obs"] is False
+    # ... and our loader reads it back as the same env and obs type, state included.
+    ds = demos.load(path)
+    assert ds.env_id == "imle/Can-v0" and ds.env_kwargs == {"obs_type": "state"}
+    for ours, back in zip(episodes, ds):
+        np.testing.assert_array_equal(back.obs["state"], ours.obs["state"])
+        np.testing.assert_array_equal(back.next_obs["state"], ours.next_obs["state"])
+        np.testing.assert_array_equal(back.actions, ours.actions.astype(np.float32))
+    assert [e.name for e in ds.split()[1]] == ["demo_2"]
+    only_state = demos.load(path, obs_keys=["state"])
+    assert only_state.obs_keys == ["state"]
+    np.testing.assert_array_equal(only_state[0].obs["state"], episodes[0].obs["state"])
+
+
+def test_files_of_the_earlier_form_keep_loading(tmp_path):
+    path = tmp_path / "old.hdf5"
+    ep = can_episode(5, 0)
+    with h5py.File(path, "w") as f:  # as this package wrote them before: flat state, type 2
+        data = f.create_group("data")
+        data.attrs["env_args"] = json.dumps({"env_name": "imle/Can-v0", "type": 2,
+                                             "env_kwargs": {"obs_type": "state"}})
+        g = data.create_group("demo_0")
+        g.attrs["num_samples"] = 5
+        g.create_dataset("actions", data=ep.actions)
+        g.create_dataset("obs/state", data=ep.obs["state"])
+    ds = demos.load(path)
+    assert ds.env_id == "imle/Can-v0" and ds.obs_keys == ["state"]
+    np.testing.assert_array_equal(ds[0].obs["state"], ep.obs["state"])
+    from imle_gym.demos import robomimic_layout
+
+    new = robomimic_layout.convert(path, tmp_path / "new.hdf5", model_files=False)
+    back = demos.load(new)
+    assert back.env_meta["env_name"] == "PickPlaceCan" and back.env_id == "imle/Can-v0"
+    np.testing.assert_array_equal(back[0].obs["state"], ep.obs["state"])
+    assert "repeats obs" in back[0].attrs["next_obs_last_row"]
+
+
+def test_split_state_inverts_flat_state():
+    from imle_gym.robomimic_tasks import flat_state, split_state
+
+    for task in TASKS.values():
+        n = 9 * task.n_robots + 5
+        state = np.arange(2 * n, dtype=np.float32).reshape(2, n)
+        parts = split_state(state, task)
+        assert list(parts) == list(task.low_dim_keys)
+        np.testing.assert_array_equal(flat_state(parts, task), state)
+    with pytest.raises(KeyError, match="more than 9 values"):
+        split_state(np.zeros(9), task_for("Lift"))

@@ -164,6 +164,10 @@ class RobomimicEnv(gym.Env):
     def expert_state(self) -> RobosuiteView:
         return RobosuiteView(self._env._get_observations(), self._env)
 
+    def recording_attrs(self) -> dict[str, str]:
+        """The MJCF this episode runs in, which robomimic's files keep per demo."""
+        return {"model_file": self._env.sim.model.get_xml()}
+
     def hold_action(self) -> np.ndarray:
         """Zero motion with the grippers left as they are (robosuite moves a gripper by
         the sign of its command, so 0 holds it)."""

@@ -1,0 +1,65 @@
+"""``imle import-demos`` and ``imle export-demos``: demo files to and from other layouts.
+
+- ``import-demos DIR --format lerobot -o FILE``: a LeRobot v3.0 dataset folder to a demo
+  file (:mod:`imle_gym.demos.lerobot_format`).
+- ``export-demos FILE --format lerobot -o DIR``: a demo file to a LeRobot v3.0 folder.
+- ``export-demos FILE --format robomimic -o FILE2``: a robomimic-task file of this
+  package's earlier form (flat ``obs/state``) in robomimic's own form
+  (:mod:`imle_gym.demos.robomimic_layout`).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parsers(sub, parse_kwargs) -> None:
+    p = sub.add_parser("import-demos", help="convert a dataset of another layout (LeRobot) "
+                       "to a demo file")
+    p.add_argument("source", help="the dataset (a LeRobot dataset folder)")
+    p.add_argument("-o", "--out", required=True, help="HDF5 demo file to write")
+    p.add_argument("--format", choices=["lerobot"], required=True)
+    p.add_argument("--env", default=None, help="the env id the demos belong to, for evaluation")
+    p.add_argument("--env-kwarg", action="append", help="env kwarg key=value (obs_type=...)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=lambda args: cmd_import(args, parse_kwargs(args.env_kwarg)))
+
+    p = sub.add_parser("export-demos", help="write a demo file in another layout "
+                       "(LeRobot, or robomimic's own)")
+    p.add_argument("file")
+    p.add_argument("-o", "--out", required=True, help="folder (lerobot) or file (robomimic)")
+    p.add_argument("--format", choices=["lerobot", "robomimic"], required=True)
+    p.add_argument("--fps", type=float, default=None,
+                   help="frames per second (default: the file's, else its env's)")
+    p.add_argument("--obs-keys", nargs="+", default=None,
+                   help="observation keys to export (default: images and state)")
+    p.add_argument("--task", default=None, help="LeRobot task string (default: the env id)")
+    p.add_argument("--codec", default="libsvtav1", help="video encoder (libsvtav1, libx264)")
+    p.add_argument("--no-replay", action="store_true",
+                   help="robomimic: skip the replay that adds model_file and final observations")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_import(args: argparse.Namespace, env_kwargs: dict) -> None:
+    from imle_gym import demos
+    from imle_gym.demos.lerobot_format import import_lerobot
+
+    path = import_lerobot(args.source, args.out, env_id=args.env, env_kwargs=env_kwargs,
+                          overwrite=args.overwrite)
+    ds = demos.load(path)
+    print(f"{len(ds)} episodes, {ds.num_steps} steps, obs {ds.obs_keys} -> {path}")
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    if args.format == "robomimic":
+        from imle_gym.demos.robomimic_layout import convert
+
+        path = convert(args.file, args.out, overwrite=args.overwrite,
+                       model_files=not args.no_replay)
+    else:
+        from imle_gym.demos.lerobot_format import export_lerobot
+
+        path = export_lerobot(args.file, args.out, fps=args.fps, obs_keys=args.obs_keys,
+                              task=args.task, codec=args.codec, overwrite=args.overwrite)
+    print(f"{args.file} -> {path}")
