@@ -25,6 +25,7 @@ __version__ = "0.1.0"
 ENVS: dict[str, tuple[str, int | None, str, dict]] = {
     "imle/PushT-v0": ("imle_gym.envs.pusht:PushTEnv", 300, "pusht", {}),
     "imle/UR3BlockPush-v0": ("imle_gym.envs.ur3:UR3BlockPushEnv", 350, "mujoco", {}),
+    "imle/Kitchen-v0": ("imle_gym.envs.kitchen:KitchenEnv", 280, "kitchen", {}),
     # The server says the episode length; the env truncates itself.
     "imle/RealRobot-v0": ("imle_gym.envs.real_robot:RealRobotEnv", None, "real", {}),
     **{task.env_id: ("imle_gym.envs.robomimic.env:RobomimicEnv", task.horizon, "robomimic",

@@ -28,7 +28,7 @@ def pusht_demos():
 
 # -- CI: a test that skips because a package is missing is a failure -------------------
 #: Packages this venv may lack on purpose, comma-separated (CI's main venv: robosuite,
-#: which lives in the robomimic venv because it forces numpy<2).
+#: which lives in the robomimic venv because it forces numpy<2, and robomimic itself).
 ALLOWED_MISSING = {m for m in os.environ.get("IMLE_TESTS_WITHOUT", "").split(",") if m}
 
 

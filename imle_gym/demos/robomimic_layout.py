@@ -112,7 +112,10 @@ def convert(src: str | os.PathLike, dst: str | os.PathLike, overwrite: bool = Fa
                            f"({sorted(TASKS)})")
     episodes = list(ds.episodes)
     if model_files:
-        episodes = [_with_model_and_final_obs(ds, ep) for ep in episodes]
+        from tqdm.auto import tqdm
+
+        episodes = [_with_model_and_final_obs(ds, ep)
+                    for ep in tqdm(episodes, desc=f"replay {Path(src).name}", unit="demo")]
     attrs = {k: v for k, v in _file_attrs(ds.path).items() if k not in ("env_args", "total",
                                                                           IMLE_ENV_ATTR)}
     return demos.save(dst, episodes, ds.env_id, ds.env_kwargs, masks=ds.masks or None,

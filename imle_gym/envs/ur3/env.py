@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import atexit
-import weakref
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +10,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from imle_gym.envs.headless import make_renderer
 from imle_gym.envs.ur3.ik import SiteIK
 from imle_gym.errors import InvalidInput
 
@@ -31,16 +30,6 @@ MIN_BLOCK_GAP = 0.09
 #: Home joint angles (elbow up, pusher down) from which IK starts at every reset.
 HOME_Q = np.array([-0.384, 0.331, 2.249, -1.009, -1.571, 0.094])
 DOWN = np.array([0.0, 0.0, -1.0])
-
-_RENDERING: weakref.WeakSet = weakref.WeakSet()
-
-
-def _close_renderers() -> None:
-    """Free GL contexts at exit before MuJoCo's own hook terminates the EGL display
-    (exit hooks run last-registered first, so this is registered after the first
-    renderer, which registers MuJoCo's)."""
-    for env in list(_RENDERING):
-        env.close()
 
 
 class UR3BlockPushEnv(gym.Env):
@@ -235,17 +224,7 @@ class UR3BlockPushEnv(gym.Env):
 
     def _camera(self, size: int) -> np.ndarray:
         if size not in self._renderers:
-            try:
-                self._renderers[size] = mujoco.Renderer(self.model, size, size)
-                if not _RENDERING:
-                    atexit.unregister(_close_renderers)
-                    atexit.register(_close_renderers)
-                _RENDERING.add(self)
-            except mujoco.FatalError as err:
-                raise RuntimeError(
-                    f"MuJoCo cannot render ({err}). Headless machines need MUJOCO_GL=egl "
-                    "(or osmesa) set before mujoco is first imported; imle_gym sets it when "
-                    "imported first and no DISPLAY is set.") from err
+            self._renderers[size] = make_renderer(self.model, size, self)
         renderer = self._renderers[size]
         renderer.update_scene(self.data, camera="top")
         return renderer.render()
