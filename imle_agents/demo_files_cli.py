@@ -2,6 +2,8 @@
 
 - ``import-demos DIR --format lerobot -o FILE``: a LeRobot v3.0 dataset folder to a demo
   file (:mod:`imle_gym.demos.lerobot_format`).
+- ``import-demos SRC --format d4rl|minari -o FILE``: a D4RL HDF5 file or a local Minari
+  dataset (folder or id) (:mod:`imle_gym.demos.offline_rl_formats`).
 - ``export-demos FILE --format lerobot -o DIR``: a demo file to a LeRobot v3.0 folder.
 - ``export-demos FILE --format robomimic -o FILE2``: a robomimic-task file of this
   package's earlier form (flat ``obs/state``) in robomimic's own form
@@ -14,11 +16,12 @@ import argparse
 
 
 def add_parsers(sub, parse_kwargs) -> None:
-    p = sub.add_parser("import-demos", help="convert a dataset of another layout (LeRobot) "
-                       "to a demo file")
-    p.add_argument("source", help="the dataset (a LeRobot dataset folder)")
+    p = sub.add_parser("import-demos", help="convert a dataset of another layout (LeRobot, "
+                       "D4RL, Minari) to a demo file")
+    p.add_argument("source", help="a LeRobot dataset folder, a D4RL .hdf5 file, or a Minari "
+                   "dataset folder or id (under $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     p.add_argument("-o", "--out", required=True, help="HDF5 demo file to write")
-    p.add_argument("--format", choices=["lerobot"], required=True)
+    p.add_argument("--format", choices=["lerobot", "d4rl", "minari"], required=True)
     p.add_argument("--env", default=None, help="the env id the demos belong to, for evaluation")
     p.add_argument("--env-kwarg", action="append", help="env kwarg key=value (obs_type=...)")
     p.add_argument("--overwrite", action="store_true")
@@ -43,12 +46,20 @@ def add_parsers(sub, parse_kwargs) -> None:
 
 def cmd_import(args: argparse.Namespace, env_kwargs: dict) -> None:
     from imle_gym import demos
-    from imle_gym.demos.lerobot_format import import_lerobot
 
-    path = import_lerobot(args.source, args.out, env_id=args.env, env_kwargs=env_kwargs,
-                          overwrite=args.overwrite)
+    if args.format == "lerobot":
+        from imle_gym.demos.lerobot_format import import_lerobot
+
+        path = import_lerobot(args.source, args.out, env_id=args.env, env_kwargs=env_kwargs,
+                              overwrite=args.overwrite)
+    else:
+        from imle_gym.demos.offline_rl_formats import import_offline
+
+        path = import_offline(args.source, args.out, args.format, env_id=args.env,
+                              env_kwargs=env_kwargs or None, overwrite=args.overwrite)
     ds = demos.load(path)
-    print(f"{len(ds)} episodes, {ds.num_steps} steps, obs {ds.obs_keys} -> {path}")
+    print(f"{len(ds)} episodes, {ds.num_steps} steps, obs {ds.obs_keys}, env {ds.env_id} "
+          f"{ds.env_kwargs} -> {path}")
 
 
 def cmd_export(args: argparse.Namespace) -> None:

@@ -114,8 +114,12 @@ def convert(src: str | os.PathLike, dst: str | os.PathLike, overwrite: bool = Fa
     if model_files:
         from tqdm.auto import tqdm
 
-        episodes = [_with_model_and_final_obs(ds, ep)
-                    for ep in tqdm(episodes, desc=f"replay {Path(src).name}", unit="demo")]
+        env = ds.make_env()
+        try:
+            episodes = [_with_model_and_final_obs(env, ds, ep)
+                        for ep in tqdm(episodes, desc=f"replay {Path(src).name}", unit="demo")]
+        finally:
+            env.close()
     attrs = {k: v for k, v in _file_attrs(ds.path).items() if k not in ("env_args", "total",
                                                                           IMLE_ENV_ATTR)}
     return demos.save(dst, episodes, ds.env_id, ds.env_kwargs, masks=ds.masks or None,
@@ -128,18 +132,14 @@ def _file_attrs(path: Path | None) -> dict[str, Any]:
     return read_attrs(path) if path is not None else {}
 
 
-def _with_model_and_final_obs(ds, episode: Episode) -> Episode:
-    """Replay ``episode`` from its first state; keep the env's model and final obs."""
+def _with_model_and_final_obs(env, ds, episode: Episode) -> Episode:
+    """Replay ``episode`` in ``env`` from its first state; keep the model and final obs."""
     from imle_gym.envs.protocol import RESET_TO_STATE
 
-    env = ds.make_env()
-    try:
-        obs, _ = env.reset(options={RESET_TO_STATE: episode.states[0]})
-        for action in episode.actions:
-            obs, *_ = env.step(action)
-        model = env.unwrapped.recording_attrs()
-    finally:
-        env.close()
+    obs, _ = env.reset(options={RESET_TO_STATE: episode.states[0]})
+    for action in episode.actions:
+        obs, *_ = env.step(action)
+    model = env.unwrapped.recording_attrs()
     obs_type = ds.env_kwargs.get("obs_type", "state")
     final = dict(obs) if isinstance(obs, dict) else {obs_type: obs}
     next_obs = {k: np.concatenate([v[1:], np.asarray(final[k])[None]])
