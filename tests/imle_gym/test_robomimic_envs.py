@@ -133,3 +133,20 @@ def test_replay_loads_a_robomimic_demo_model_file(tmp_path):
     assert ds.env_id == "imle/Lift-v0" and ds.is_robosuite
     report = replay(ds, 0)
     assert report.recorded_success and report.replayed_success
+
+
+def test_a_collected_file_is_in_robomimics_form_and_replays(tmp_path):
+    import h5py
+
+    episode = run_episode("imle/Lift-v0", 2)
+    assert episode.attrs["model_file"].startswith("<mujoco")
+    np.testing.assert_array_equal(episode.next_obs["state"][:-1], episode.obs["state"][1:])
+    path = demos.save(tmp_path / "lift.hdf5", [episode], env_id="imle/Lift-v0",
+                      env_kwargs={"obs_type": "state"})
+    with h5py.File(path, "r") as f:
+        assert json.loads(f["data"].attrs["env_args"])["env_name"] == "Lift"
+        assert "robot0_eef_pos" in f["data/demo_0/next_obs"]
+    ds = demos.load(path)
+    assert ds.env_id == "imle/Lift-v0" and ds.is_robosuite
+    report = replay(ds, 0)  # with the demo's own model_file, as robomimic's playback does
+    assert report.recorded_success and report.replayed_success
