@@ -35,3 +35,26 @@ def make_renderer(model: mujoco.MjModel, size: int, owner) -> mujoco.Renderer:
         atexit.register(_close_owners)
     _OWNERS.add(owner)
     return renderer
+
+
+class Renderers:
+    """The offscreen renderers of one env's model, one per image size, made on first use
+    and freed by :meth:`close` (at the latest at exit, before MuJoCo's EGL teardown)."""
+
+    def __init__(self, model: mujoco.MjModel, owner, flags_off=()) -> None:
+        self.model, self.owner, self.flags_off = model, owner, tuple(flags_off)
+        self._by_size: dict[int, mujoco.Renderer] = {}
+
+    def render(self, data: mujoco.MjData, size: int, camera):
+        if size not in self._by_size:
+            self._by_size[size] = make_renderer(self.model, size, self.owner)
+        renderer = self._by_size[size]
+        renderer.update_scene(data, camera=camera)
+        for flag in self.flags_off:
+            renderer.scene.flags[flag] = False
+        return renderer.render()
+
+    def close(self) -> None:
+        for renderer in self._by_size.values():
+            renderer.close()
+        self._by_size.clear()

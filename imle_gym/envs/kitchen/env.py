@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from imle_gym.envs.headless import make_renderer
+from imle_gym.envs.headless import Renderers
 from imle_gym.errors import InvalidInput
 
 #: D4RL's "complete" task set, the default here (the paper's Kitchen uses all seven).
@@ -123,7 +123,8 @@ class KitchenEnv(gym.Env):
             "pixels_agent_pos": spaces.Dict({"pixels": pixels, "agent_pos": spaces.Box(
                 -np.inf, np.inf, (ROBOT_DOF,), np.float32)}),
         }[obs_type]
-        self._renderers: dict[int, mujoco.Renderer] = {}
+        self._renderers = Renderers(self.model, self, flags_off=(
+            mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION))
         self._camera = mujoco.MjvCamera()
         self._camera.distance, self._camera.azimuth = CAMERA["distance"], CAMERA["azimuth"]
         self._camera.elevation, self._camera.lookat[:] = CAMERA["elevation"], CAMERA["lookat"]
@@ -174,9 +175,7 @@ class KitchenEnv(gym.Env):
         return None
 
     def close(self) -> None:
-        for renderer in self._renderers.values():
-            renderer.close()
-        self._renderers.clear()
+        self._renderers.close()
 
     # -- state -----------------------------------------------------------------------
     def get_state(self) -> np.ndarray:
@@ -237,10 +236,4 @@ class KitchenEnv(gym.Env):
         return {"pixels": pixels, "agent_pos": raw[:ROBOT_DOF].copy()}
 
     def _render(self, size: int) -> np.ndarray:
-        if size not in self._renderers:
-            self._renderers[size] = make_renderer(self.model, size, self)
-        renderer = self._renderers[size]
-        renderer.update_scene(self.data, camera=self._camera)
-        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
-            renderer.scene.flags[flag] = False
-        return renderer.render()
+        return self._renderers.render(self.data, size, self._camera)

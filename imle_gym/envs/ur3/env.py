@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from imle_gym.envs.headless import make_renderer
+from imle_gym.envs.headless import Renderers
 from imle_gym.envs.ur3.ik import SiteIK
 from imle_gym.errors import InvalidInput
 
@@ -102,7 +102,7 @@ class UR3BlockPushEnv(gym.Env):
             "state": state, "pixels": pixels,
             "pixels_agent_pos": spaces.Dict({"pixels": pixels, "agent_pos": spaces.Box(
                 -1.0, 1.0, (2,), np.float32)})}[obs_type]
-        self._renderers: dict[int, mujoco.Renderer] = {}
+        self._renderers = Renderers(self.model, self)
         self._q_target = HOME_Q.copy()
         self.goals_reached = np.zeros(2, dtype=bool)
         self.order: list[int] = []
@@ -164,9 +164,7 @@ class UR3BlockPushEnv(gym.Env):
         return None
 
     def close(self) -> None:
-        for renderer in self._renderers.values():
-            renderer.close()
-        self._renderers.clear()
+        self._renderers.close()
 
     # -- state -----------------------------------------------------------------------
     def get_state(self) -> np.ndarray:
@@ -223,8 +221,4 @@ class UR3BlockPushEnv(gym.Env):
         return {"pixels": pixels, "agent_pos": state[:2]}
 
     def _camera(self, size: int) -> np.ndarray:
-        if size not in self._renderers:
-            self._renderers[size] = make_renderer(self.model, size, self)
-        renderer = self._renderers[size]
-        renderer.update_scene(self.data, camera="top")
-        return renderer.render()
+        return self._renderers.render(self.data, size, camera="top")
