@@ -241,3 +241,26 @@ def test_split_state_inverts_flat_state():
         np.testing.assert_array_equal(flat_state(parts, task), state)
     with pytest.raises(KeyError, match="more than 9 values"):
         split_state(np.zeros(9), task_for("Lift"))
+
+
+def test_camera_observations_keep_robomimics_image_keys(tmp_path):
+    rng = np.random.default_rng(0)
+    n = 4
+    obs = {"robot0_eef_pos": rng.normal(size=(n, 3)), "robot0_eef_quat": rng.normal(size=(n, 4)),
+           "robot0_gripper_qpos": rng.normal(size=(n, 2)), "object": rng.normal(size=(n, 10)),
+           "agentview_image": rng.integers(0, 255, (n, 84, 84, 3), dtype=np.uint8),
+           "robot0_eye_in_hand_image": rng.integers(0, 255, (n, 84, 84, 3), dtype=np.uint8)}
+    obs = {k: v.astype(np.float32) if v.dtype != np.uint8 else v for k, v in obs.items()}
+    path = demos.save(tmp_path / "lift_images.hdf5",
+                      [demos.Episode(rng.uniform(-1, 1, (n, 7)).astype(np.float32), obs)],
+                      "imle/Lift-v0", {"obs_type": "pixels_agent_pos"})
+    with h5py.File(path, "r") as f:
+        kwargs = json.loads(f["data"].attrs["env_args"])["env_kwargs"]
+        assert f["data/demo_0/obs/agentview_image"].dtype == np.uint8
+        assert f["data/demo_0/obs/agentview_image"].compression == "gzip"
+    assert kwargs["use_camera_obs"] is True and kwargs["camera_heights"] == 84
+    assert kwargs["camera_names"] == ["agentview", "robot0_eye_in_hand"]
+    ds = demos.load(path)
+    assert ds.env_kwargs == {"obs_type": "pixels_agent_pos"}
+    np.testing.assert_array_equal(ds[0].obs["robot0_eye_in_hand_image"],
+                                  obs["robot0_eye_in_hand_image"])
