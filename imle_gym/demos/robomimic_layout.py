@@ -33,8 +33,6 @@ from imle_gym.robomimic_tasks import TASKS, Task, split_state, task_for
 #: data.attrs key holding our env id and make() kwargs beside robomimic's env_args.
 IMLE_ENV_ATTR = "imle_env_args"
 ROBOSUITE_TYPE = 1
-#: robomimic's 1.4-era names of the two-arm configurations (robosuite 1.5: "opposed" ...).
-_OLD_CONFIGURATION = {"opposed": "single-arm-opposed", "parallel": "single-arm-parallel"}
 
 
 def is_robomimic_task(env_id: str | None) -> bool:
@@ -44,7 +42,14 @@ def is_robomimic_task(env_id: str | None) -> bool:
 def robomimic_env_kwargs(task: Task, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """``env_kwargs`` as robomimic's datasets write them for ``task`` (robosuite <= 1.4
     names), from our defaults and any ``robosuite_kwargs`` the env was made with."""
-    from imle_gym.envs.robomimic.config import ROBOMIMIC_DEFAULTS, ROBOMIMIC_OSC_POSE
+    from imle_gym.envs.robomimic.config import (
+        ENV_CONFIGURATIONS,
+        ROBOMIMIC_DEFAULTS,
+        ROBOMIMIC_OSC_POSE,
+    )
+
+    # robomimic's 1.4-era names of the two-arm configurations: config.py's map, inverted.
+    old_names = {new: old for old, new in ENV_CONFIGURATIONS.items() if old != "bimanual"}
 
     image_obs = env_kwargs.get("obs_type", "state") != "state"
     size = int(env_kwargs.get("camera_size", 84))
@@ -59,8 +64,8 @@ def robomimic_env_kwargs(task: Task, env_kwargs: dict[str, Any]) -> dict[str, An
     if task.n_robots == 2:
         kwargs["env_configuration"] = "single-arm-opposed"
     own = dict(env_kwargs.get("robosuite_kwargs") or {})
-    if own.get("env_configuration") in _OLD_CONFIGURATION:
-        own["env_configuration"] = _OLD_CONFIGURATION[own["env_configuration"]]
+    if own.get("env_configuration") in old_names:
+        own["env_configuration"] = old_names[own["env_configuration"]]
     return {**kwargs, **own}
 
 
