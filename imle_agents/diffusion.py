@@ -105,7 +105,7 @@ class DiffusionAgent(BaseAgent):
     def _build_sampler(self) -> DDPMSampler:
         return DDPMSampler(self.config)
 
-    def _loss(self, policy, cond, actions):
+    def _loss(self, policy, cond, actions, indices=None):
         t = torch.randint(0, self.config.n_train_steps, (len(actions),), device=actions.device)
         noise = torch.randn_like(actions)
         a = policy.sampler.alphas_cumprod[t].view(-1, 1, 1)

@@ -26,6 +26,9 @@ class EvalResult:
     seeds: list[int]
     frames: list[list[np.ndarray]] = field(default_factory=list)  # per recorded episode
     returns: np.ndarray | None = None  # sum of rewards per episode (sparse-reward tasks)
+    #: Per episode, the tasks done in order, for multi-task envs that report
+    #: ``info["tasks_completed"]`` (Kitchen); None for the others.
+    tasks: list[list[str]] | None = None
 
     @property
     def score(self) -> float:
@@ -35,13 +38,33 @@ class EvalResult:
     def success_rate(self) -> float:
         return float(np.mean(self.successes))
 
+    def tasks_reached(self) -> dict[str, float]:
+        """The field's Kitchen figures: ``p1``..``pK``, the fraction of episodes that
+        complete at least k tasks (empty where the env reports no tasks)."""
+        if not self.tasks:
+            return {}
+        done = np.array([len(t) for t in self.tasks])
+        return {f"p{k}": float(np.mean(done >= k)) for k in range(1, max(done.max(), 1) + 1)}
+
+    def task_orders(self) -> dict[str, int]:
+        """How many episodes completed each order of tasks (all the tasks they did)."""
+        orders: dict[str, int] = {}
+        for t in self.tasks or []:
+            if t:
+                key = " > ".join(t)
+                orders[key] = orders.get(key, 0) + 1
+        return dict(sorted(orders.items(), key=lambda kv: -kv[1]))
+
     def as_dict(self) -> dict:
         return {"score": self.score, "success_rate": self.success_rate,
                 "n_episodes": len(self.scores), "first_seed": self.seeds[0],
                 "scores": self.scores.round(4).tolist(),
                 "mean_length": float(np.mean(self.lengths)),
                 **({} if self.returns is None else
-                   {"mean_return": float(np.mean(self.returns))})}
+                   {"mean_return": float(np.mean(self.returns))}),
+                **({} if self.tasks is None else
+                   {**self.tasks_reached(), "task_orders": self.task_orders(),
+                    "tasks": self.tasks})}
 
 
 def evaluate(
@@ -69,7 +92,7 @@ def evaluate(
     n_envs = max(1, min(n_envs, n_episodes))
     envs = gym.vector.SyncVectorEnv([lambda: imle_gym.make(env_id, **kwargs)] * n_envs)
     max_steps = envs.envs[0].spec.max_episode_steps or 1000
-    scores, successes, lengths, frames, returns = [], [], [], [], []
+    scores, successes, lengths, frames, returns, tasks = [], [], [], [], [], []
     bar = tqdm(total=n_episodes, desc=f"eval {env_id}", unit="ep", disable=not progress_bar)
     try:
         for first in range(0, n_episodes, n_envs):
@@ -81,6 +104,7 @@ def evaluate(
             total = np.zeros(n_envs)
             success = np.zeros(n_envs, dtype=bool)
             length = np.zeros(n_envs, dtype=int)
+            done_tasks: list[list[str] | None] = [None] * n_envs
             running = np.ones(n_envs, dtype=bool)
             running[count:] = False  # spare envs of the last round are ignored
             record = [i for i in range(count) if first + i < record_episodes]
@@ -95,6 +119,9 @@ def evaluate(
                 total += np.where(running, rewards, 0.0)
                 if "is_success" in infos:
                     success |= running & np.asarray(infos["is_success"], dtype=bool)
+                if "tasks_completed" in infos:
+                    for i in np.flatnonzero(running):
+                        done_tasks[i] = list(infos["tasks_completed"][i])
                 length += running
                 for i in record:
                     if running[i]:
@@ -106,10 +133,12 @@ def evaluate(
             returns += total[:count].tolist()
             successes += success[:count].tolist()
             lengths += length[:count].tolist()
+            tasks += done_tasks[:count]
             frames += [clips[i] for i in record]
             bar.update(count)
     finally:
         bar.close()
         envs.close()
     return EvalResult(np.array(scores), np.array(successes), np.array(lengths),
-                      [seed + i for i in range(n_episodes)], frames, np.array(returns))
+                      [seed + i for i in range(n_episodes)], frames, np.array(returns),
+                      tasks if any(t is not None for t in tasks) else None)

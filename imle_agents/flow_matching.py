@@ -55,7 +55,7 @@ class FlowMatchingAgent(BaseAgent):
     def _build_sampler(self) -> EulerFlowSampler:
         return EulerFlowSampler(self.config.n_inference_steps)
 
-    def _loss(self, policy, cond, actions):
+    def _loss(self, policy, cond, actions, indices=None):
         noise = torch.randn_like(actions)
         t = torch.rand(len(actions), device=actions.device)
         x_t = t.view(-1, 1, 1) * actions + (1 - t.view(-1, 1, 1)) * noise

@@ -30,6 +30,7 @@ class IMLEConfig(AgentConfig):
     n_samples: int = 20  # m: candidates generated per datapoint while training
     epsilon: float = 0.03  # candidates nearer than this (normalised L2) are rejected
     candidate_autocast: bool = False  # generate training candidates in bfloat16 (CPU: ~1.4x)
+    candidate_reuse: int = 1  # visits of a window one selected latent serves (1: Algorithm 1)
     consistency: bool = False  # Algorithm 2: pick the candidate that continues the plan
     n_candidates: int = 32  # candidates per re-plan with consistency
     consistency_steps: int | None = None  # overlapping steps compared (None: all T_p - T_a)
@@ -37,27 +38,40 @@ class IMLEConfig(AgentConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.n_samples < 1 or self.n_candidates < 1 or self.reset_period < 1:
-            raise InvalidInput("n_samples, n_candidates and reset_period must be at least 1")
+        if min(self.n_samples, self.n_candidates, self.reset_period, self.candidate_reuse) < 1:
+            raise InvalidInput("n_samples, n_candidates, reset_period and candidate_reuse "
+                               "must be at least 1")
         if self.epsilon < 0:
             raise InvalidInput(f"epsilon must be >= 0, got {self.epsilon}")
 
 
-def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
-                 n_samples: int = 20, epsilon: float = 0.03,
-                 candidate_autocast: bool = False) -> torch.Tensor | None:
-    """Conditional RS-IMLE loss (the paper's Algorithm 1), computed efficiently.
+class LatentCache:
+    """The latent each training window was last matched to, kept for ``reuse`` visits.
 
-    For each datapoint i: generate ``n_samples`` candidates from its own condition,
-    measure ``d_ij = ||A_i - G(z_j, o_i)||_2`` on the flattened chunks, reject
-    ``d_ij < epsilon``, and take the nearest remaining candidate. The loss is the mean of
-    those nearest distances over datapoints that have one; None when none has.
-
-    Only the selected candidate carries gradient, so candidates are generated without
-    gradient and the generator is re-run on the selected latents alone: the same loss
-    and gradient as backpropagating through all candidates (see
-    :func:`rs_imle_loss_reference`) for a fraction of the time and memory.
+    Generating the ``m`` candidates is most of an RS-IMLE step's cost. With ``reuse`` = R
+    a window's selected latent also serves its next R - 1 visits (the original IMLE's
+    schedule: nearest samples found once, then trained on for several passes), so on
+    average 1/R of a batch draws candidates. A reused latent whose chunk has come within
+    ``epsilon`` of its target is rejected, as a fresh candidate would be, and its window
+    draws afresh on the next visit. Not saved in checkpoints: a resumed run draws anew.
     """
+
+    def __init__(self, n_windows: int, chunk_shape: tuple[int, ...], reuse: int,
+                 device: torch.device | str = "cpu") -> None:
+        self.z = torch.zeros((n_windows, *chunk_shape), device=device)
+        self.uses_left = torch.zeros(n_windows, dtype=torch.long, device=device)
+        self.reuse = reuse
+
+    def __len__(self) -> int:
+        return len(self.uses_left)
+
+
+def select_latents(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
+                   n_samples: int, epsilon: float,
+                   candidate_autocast: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Algorithm 1's matching step, without gradient: for each datapoint the latent of
+    the nearest of ``n_samples`` candidates at distance >= ``epsilon``, and whether it
+    has one (``keep``)."""
     batch, m = targets.shape[0], n_samples
     z = torch.randn((batch, m, *targets.shape[1:]), device=targets.device)
     with torch.no_grad(), torch.autocast(targets.device.type, torch.bfloat16,
@@ -68,11 +82,52 @@ def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor
     distances = distances.masked_fill(distances < epsilon, float("inf"))
     nearest = distances.argmin(dim=1)
     keep = torch.isfinite(distances.min(dim=1).values)
+    return z[torch.arange(batch, device=z.device), nearest], keep
+
+
+def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
+                 n_samples: int = 20, epsilon: float = 0.03,
+                 candidate_autocast: bool = False, cache: LatentCache | None = None,
+                 indices=None) -> torch.Tensor | None:
+    """Conditional RS-IMLE loss (the paper's Algorithm 1), computed efficiently.
+
+    For each datapoint i: generate ``n_samples`` candidates from its own condition,
+    measure ``d_ij = ||A_i - G(z_j, o_i)||_2`` on the flattened chunks, reject
+    ``d_ij < epsilon``, and take the nearest remaining candidate. The loss is the mean of
+    those nearest distances over datapoints that have one; None when none has.
+
+    Only the selected candidate carries gradient, so candidates are generated without
+    gradient and the generator is re-run on the selected latents alone: the same loss
+    and gradient as backpropagating through all candidates (see
+    :func:`rs_imle_loss_reference`) for a fraction of the time and memory. With a
+    :class:`LatentCache` and the batch's window ``indices``, windows whose cached latent
+    has visits left reuse it instead of drawing candidates.
+    """
+    if cache is None:
+        chosen, keep = select_latents(generator, cond, targets, n_samples, epsilon,
+                                      candidate_autocast)
+        if not keep.any():
+            return None
+        prediction = generator(chosen[keep], cond[keep])
+        return (prediction - targets[keep]).flatten(1).norm(dim=-1).mean()
+    rows = torch.as_tensor(indices, device=cache.uses_left.device)
+    fresh = cache.uses_left[rows] == 0
+    chosen = cache.z[rows].clone()
+    keep = torch.ones(len(rows), dtype=torch.bool, device=targets.device)
+    if fresh.any():
+        chosen[fresh], keep[fresh] = select_latents(generator, cond[fresh], targets[fresh],
+                                                    n_samples, epsilon, candidate_autocast)
+    cache.z[rows[fresh]] = chosen[fresh]
+    cache.uses_left[rows] = torch.where(fresh, (cache.reuse - 1) * keep, cache.uses_left[rows] - 1)
     if not keep.any():
         return None
-    chosen = z[torch.arange(batch, device=z.device), nearest][keep]
-    prediction = generator(chosen, cond[keep])
-    return (prediction - targets[keep]).flatten(1).norm(dim=-1).mean()
+    prediction = generator(chosen[keep], cond[keep])
+    distances = (prediction - targets[keep]).flatten(1).norm(dim=-1)
+    rejected = ~fresh[keep] & (distances.detach() < epsilon)  # a reused latent came too close
+    cache.uses_left[rows[keep][rejected]] = 0
+    if rejected.all():
+        return None
+    return distances[~rejected].mean()
 
 
 def rs_imle_loss_reference(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
@@ -111,11 +166,18 @@ class IMLEAgent(BaseAgent):
 
     config_class = IMLEConfig
     loss_name = "RS-IMLE loss (normalised L2)"
+    _latent_cache: LatentCache | None = None  # set per learn() when candidate_reuse > 1
 
-    def _loss(self, policy, cond, actions):
+    def _start_training(self, n_windows: int) -> None:
+        reuse = self.config.candidate_reuse
+        self._latent_cache = (LatentCache(n_windows, self.chunk_shape, reuse, self.device)
+                              if reuse > 1 else None)
+
+    def _loss(self, policy, cond, actions, indices=None):
         cfg = self.config
+        cache = self._latent_cache if indices is not None else None
         return rs_imle_loss(policy.generator, cond, actions, cfg.n_samples, cfg.epsilon,
-                            cfg.candidate_autocast and policy.training)
+                            cfg.candidate_autocast and policy.training, cache, indices)
 
     def _plan(self, obs: dict[str, torch.Tensor], envs: list[EnvContext]) -> torch.Tensor:
         cfg = self.config

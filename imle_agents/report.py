@@ -133,7 +133,11 @@ def print_table(results: dict[str, EvalResult]) -> None:
     width = max(len(k) for k in results)
     print(f"\n{'setting':<{width}}  score   success  episodes")
     for key, r in results.items():
-        print(f"{key:<{width}}  {r.score:.3f}   {r.success_rate:>6.0%}  {len(r.scores):>8}")
+        line = f"{key:<{width}}  {r.score:.3f}   {r.success_rate:>6.0%}  {len(r.scores):>8}"
+        if r.tasks is not None:  # multi-task envs: the field's p1..pK and the orders done
+            reached = "  ".join(f"{k} {v:.0%}" for k, v in r.tasks_reached().items())
+            line += f"  {reached}  distinct orders {len(r.task_orders())}"
+        print(line)
 
 
 def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11.0,

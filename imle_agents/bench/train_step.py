@@ -1,11 +1,20 @@
-"""Time and peak memory of one RS-IMLE training step: efficient form vs. the authors'.
+"""Time of one training step: RS-IMLE's forms against each other and against DDPM and Flow.
 
-    python benchmarks/train_step.py [--down-dims 256,512,1024] [--batch 64] [--m 20]
+    imle bench train-step [--down-dims 256,512,1024] [--batch 64] [--m 20]
+                          [--agent-dims 64,128,256]
 
-"efficient" generates the m candidates without gradient and re-runs the generator on the
-selected latents; "reference" backpropagates through all m candidates (the authors'
-code). Each variant runs in a fresh process so that its peak resident memory (VmHWM,
-minus the resident size before the step) is its own. Median of the timed repeats.
+Table 1 (the bare UNet, random data): "efficient" generates the m candidates without
+gradient and re-runs the generator on the selected latents; "reference" backpropagates
+through all m candidates (the authors' code); with peak memory (VmHWM, minus the
+resident size before the step).
+
+Table 2 (the agents' own ``trainer.train_step`` on Push-T windows of the shipped demos,
+the CPU preset's UNet ``--agent-dims``): a DDPM step and a Flow step beside IMLE steps
+with and without bf16 candidates, fewer candidates, and reused latents
+(``candidate_reuse`` R: in steady state 1/R of a batch draws candidates; the cache is
+primed and staggered so that each timed step has that share). The ratio to the DDPM
+step is measured in the same run. Each variant runs in a fresh process; median of the
+timed repeats.
 """
 
 from __future__ import annotations
@@ -42,12 +51,72 @@ print(json.dumps({{"seconds": sorted(times)[len(times) // 2], "peak_mb": rss('Vm
 """
 
 
+AGENT_STEP = """
+import json, time, numpy as np, torch
+import imle_gym
+from imle_agents import AGENTS
+from imle_agents.imle import LatentCache
+from imle_gym import demos as demo_store
+from imle_gym.demos.shipped import shipped_demos
+torch.manual_seed(0)
+demos = demo_store.load(shipped_demos("pusht")).subset(50, seed=0)
+agent = AGENTS[{kind!r}]("MlpPolicy", imle_gym.make("imle/PushT-v0"), seed=0,
+                         down_dims={dims}, batch_size={batch}, **{config!r})
+run = agent.trainer.setup_learn(demos, 10, None, None, None, 0, 0, None)
+reuse, b = {reuse}, {batch}
+groups = [np.arange(g * b, (g + 1) * b) for g in range(reuse)]
+def step(rows):
+    agent.trainer.train_step(run.windows.batch(rows), rows if reuse > 1 else None)
+if reuse > 1:  # prime every latent, then stagger: 1/R of each visit draws candidates
+    agent._latent_cache = LatentCache(reuse * b, agent.chunk_shape, reuse)
+    for rows in groups:
+        step(rows)
+    for rows in groups:
+        agent._latent_cache.uses_left[rows] = torch.arange(b) % reuse
+else:
+    step(groups[0])
+times = []
+for i in range({repeats} * reuse):
+    rows = groups[i % reuse]
+    start = time.perf_counter(); step(rows); times.append(time.perf_counter() - start)
+mean_of_cycles = [sum(times[k:k + reuse]) / reuse for k in range(0, len(times), reuse)]
+print(json.dumps({{"seconds": sorted(mean_of_cycles)[len(mean_of_cycles) // 2]}}))
+"""
+
+#: Table 2's variants: (agent kind, config over the CPU preset, candidate_reuse).
+AGENT_VARIANTS = {
+    "DDPM (Diffusion)": ("diffusion", {}, 1),
+    "Flow matching": ("flow", {}, 1),
+    "IMLE m=20, fp32 candidates": ("imle", {"candidate_autocast": False}, 1),
+    "IMLE m=20, bf16 candidates (CPU preset)": ("imle", {"candidate_autocast": True}, 1),
+    "IMLE m=10, bf16": ("imle", {"candidate_autocast": True, "n_samples": 10}, 1),
+    "IMLE m=20, bf16, reuse 2": ("imle", {"candidate_autocast": True, "candidate_reuse": 2}, 2),
+    "IMLE m=20, bf16, reuse 4": ("imle", {"candidate_autocast": True, "candidate_reuse": 4}, 4),
+}
+
+
+def agent_steps(dims: tuple[int, ...], batch: int, repeats: int) -> tuple[str, dict]:
+    """Table 2: each variant's step through its agent's trainer, and its ratio to DDPM's."""
+    data = {}
+    for name, (kind, config, reuse) in AGENT_VARIANTS.items():
+        code = AGENT_STEP.format(kind=kind, config=config, dims=dims, batch=batch,
+                                 reuse=reuse, repeats=repeats)
+        data[name] = json.loads(run_python(code).strip().splitlines()[-1])
+    ddpm = data["DDPM (Diffusion)"]["seconds"]
+    rows = [[name, f"{r['seconds'] * 1000:.0f}", f"{r['seconds'] / ddpm:.2f}x"]
+            for name, r in data.items()]
+    table = markdown_table(["training step (agent's train_step)", "ms", "/ DDPM step"], rows)
+    return table + f"\n\nUNet {dims}, batch {batch}, Push-T state windows", data
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--down-dims", default="256,512,1024")
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--m", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--agent-dims", default="64,128,256",
+                        help="UNet of table 2 (default: the CPU preset's)")
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     dims = tuple(int(d) for d in args.down_dims.split(","))
@@ -66,7 +135,9 @@ def main() -> None:
     table = markdown_table(["RS-IMLE step", "seconds", "speed-up", "peak extra memory (MB)"],
                            rows)
     table += f"\n\nUNet {dims}, batch {args.batch}, m = {args.m}, {data['machine']['cpu']}"
-    write_results(Path(args.out), "train_step", table, data)
+    agent_dims = tuple(int(d) for d in args.agent_dims.split(","))
+    agent_table, data["agent_steps"] = agent_steps(agent_dims, args.batch, 3 * args.repeats)
+    write_results(Path(args.out), "train_step", table + "\n\n" + agent_table, data)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ policy is one torch module, :class:`~imle_agents.common.policy.ChunkPolicy`, whi
 the networks, the method's sampler and the normalisers. A subclass says only what makes
 its objective different, always explicitly:
 
-- ``_loss(policy, cond, actions)``: the training loss for normalised chunks;
+- ``_loss(policy, cond, actions, indices)``: the training loss for normalised chunks
+  (``indices``: the batch's training windows, None for validation batches);
+- ``_start_training(n_windows)`` (optional): called as ``learn`` builds its windows;
 - ``_build_sampler()``: the module that turns a condition and a latent into a chunk
   (the policy's ``decode``; ``_generate`` calls it);
 - ``time_conditioned``: whether its generator takes a time input.
@@ -106,11 +108,16 @@ class BaseAgent:
         self._context: PolicyContext | None = None
 
     # -- what subclasses define --------------------------------------------------------
-    def _loss(self, policy: ChunkPolicy, cond: torch.Tensor,
-              actions: torch.Tensor) -> torch.Tensor | None:
+    def _loss(self, policy: ChunkPolicy, cond: torch.Tensor, actions: torch.Tensor,
+              indices: np.ndarray | None = None) -> torch.Tensor | None:
         """Training loss of ``policy`` for conditions (B, C) and normalised chunks
-        (B, T_p, A); None skips the step."""
+        (B, T_p, A) of the training windows ``indices`` (None: validation); None skips
+        the step."""
         raise NotImplementedError
+
+    def _start_training(self, n_windows: int) -> None:
+        """Called by ``learn`` once its ``n_windows`` training windows are built (state
+        kept per window, such as IMLE's reused latents, is sized here)."""
 
     def _build_sampler(self) -> ChunkSampler:
         """The module that turns conditions and latents into normalised chunks."""

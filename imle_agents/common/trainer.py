@@ -77,6 +77,7 @@ class Trainer:
         valid_windows = (demo_store.SequenceDataset(valid, keys, cfg.obs_horizon,
                                                     cfg.pred_horizon) if valid else None)
         batch = min(cfg.batch_size, len(windows))
+        agent._start_training(len(windows))
         budgets = [b for b in (n_steps, None if n_epochs is None else
                                n_epochs * math.ceil(len(windows) / batch)) if b is not None]
         if not budgets and max_minutes is None:
@@ -123,7 +124,7 @@ class Trainer:
                 if cursor + run.batch > len(order):
                     order, cursor = agent._np_rng.permutation(len(run.windows)), 0
                 indices, cursor = order[cursor:cursor + run.batch], cursor + run.batch
-                loss = self.train_step(run.windows.batch(indices))
+                loss = self.train_step(run.windows.batch(indices), indices)
                 step += 1
                 if loss is not None:
                     losses.append(loss)
@@ -160,11 +161,11 @@ class Trainer:
         actions = torch.as_tensor(batch["actions"], device=agent.device)
         return policy.condition(obs), policy.action_normalizer.normalize(actions)
 
-    def train_step(self, batch: dict) -> float | None:
+    def train_step(self, batch: dict, indices: np.ndarray | None = None) -> float | None:
         agent, policy = self.agent, self.agent.policy
         policy.train()
         cond, actions = self._batch(policy, batch)
-        loss = agent._loss(policy, cond, actions)
+        loss = agent._loss(policy, cond, actions, indices)
         self.num_steps += 1
         if loss is None:  # nothing to learn from this batch (RS-IMLE rejected every pair)
             self.scheduler.step()

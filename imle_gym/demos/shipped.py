@@ -13,11 +13,12 @@ DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 SHIPPED = {
     "pusht": ("pusht/pusht_expert_200.hdf5", "imle/PushT-v0", 200),
     "ur3": ("ur3_block_push/ur3_expert_200.hdf5", "imle/UR3BlockPush-v0", 200),
+    "kitchen": ("kitchen/kitchen_expert_200.hdf5", "imle/Kitchen-v0", 200),
 }
 
 
 def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
-    """The path of a shipped demo file (``"pusht"`` or ``"ur3"``)."""
+    """The path of a shipped demo file (``"pusht"``, ``"ur3"`` or ``"kitchen"``)."""
     if name not in SHIPPED:
         from imle_gym.errors import MissingKey
 

@@ -18,6 +18,7 @@ EXPERTS = {
     "imle/Lift-v0": "imle_gym.experts.robomimic_experts:LiftExpert",
     "imle/Can-v0": "imle_gym.experts.robomimic_experts:CanExpert",
     "imle/Square-v0": "imle_gym.experts.robomimic_experts:SquareExpert",
+    "imle/Kitchen-v0": "imle_gym.experts.kitchen_expert:KitchenExpert",
 }
 
 

@@ -32,13 +32,19 @@ def toy_modes(n=20, minority=4, seed=0):
     return DemoDataset(episodes)
 
 
-def test_learns_every_mode_from_20_samples_including_a_20_percent_one():
+@pytest.mark.parametrize("reuse, steps", [(1, 600), (4, 1200)])
+def test_learns_every_mode_from_20_samples_including_a_20_percent_one(reuse, steps):
+    """Also with each selected latent reused for 4 visits (here 4 steps: the batch is
+    the whole data), given the steps that reuse makes cheap: no mode is lost."""
     agent = IMLEAgent(
         "MlpPolicy", observation_space=spaces.Box(-1, 1, (1,), np.float32),
         action_space=spaces.Box(-3, 3, (1,), np.float32), seed=0, backbone="mlp",
         obs_horizon=1, pred_horizon=1, action_horizon=1, mlp_hidden=(64, 64), batch_size=20,
         learning_rate=1e-3, warmup_steps=20, valid_fraction=0.0, ema_decay=0.9,
-    ).learn(toy_modes(), n_steps=600)
+        candidate_reuse=reuse,
+    ).learn(toy_modes(), n_steps=steps)
+    if reuse > 1:  # the cache was used: windows hold latents with visits left
+        assert agent._latent_cache is not None and len(agent._latent_cache) == 20
     for x in (-0.8, 0.0, 0.5):
         samples = agent.sample(np.array([x], np.float32), n=400, seed=1)[:, 0, 0]
         major = np.abs(samples - (1 + 0.3 * x)) < 0.25

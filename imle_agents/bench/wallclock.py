@@ -1,0 +1,172 @@
+"""Score against training wall clock: IMLE, Diffusion and Flow with the same minutes.
+
+    imle bench wallclock --quick [--task pusht|ur3] [--resume]
+    imle bench wallclock --task pusht --minutes 5,10,20,40,80 --seeds 0,1 --resume
+
+What a user with a laptop and a time budget gets from each method: every (method,
+minutes, seed) is its own run, trained with ``learn(max_minutes=M)`` so that its LR
+schedule is sized to that budget, then scored on the same test episodes (seeds 100000
+on; evaluation time not counted). Methods run one after another, never side by side
+(two torch jobs on 2 cores slow each other about 8x). Every run's result is written to
+``OUT/wallclock_<task>/<method>_<M>min_seed<S>.json`` as it finishes, so ``--resume``
+continues a suite cut into parts; the table and plot are rebuilt from all saved runs.
+
+``--methods`` takes ``imle``, ``diffusion``, ``flow``, and variants written
+``name=kind:key=value+key=value`` (for example ``reuse4=imle:candidate_reuse=4``), which
+train with those config keys over the CPU preset.
+
+Presets: ``--quick``: 1 seed, 10 and 20 minutes (Push-T: about 95 minutes in all).
+Full: 5, 10, 20, 40, 80 minutes, seeds 0 and 1 (many hours: run it in parts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import imle_gym
+from imle_agents import AGENTS
+from imle_agents.bench.common import add_device_argument, finish_plot, machine, markdown_table
+from imle_agents.evaluation import evaluate
+from imle_agents.report import cpu_preset
+from imle_gym import demos as demo_store
+from imle_gym.demos.shipped import shipped_demos
+
+QUICK = {"minutes": [10.0, 20.0], "seeds": [0]}
+FULL = {"minutes": [5.0, 10.0, 20.0, 40.0, 80.0], "seeds": [0, 1]}
+LABELS = {"imle": "IMLE", "diffusion": "Diffusion (DDPM 100)", "flow": "Flow (1 step)"}
+
+
+def parse_methods(text: str) -> dict[str, tuple[str, dict]]:
+    """``"imle,diffusion,reuse4=imle:candidate_reuse=4+n_samples=10"`` ->
+    {name: (agent kind, config)}: methods split at commas, a variant's keys at ``+``."""
+    methods: dict[str, tuple[str, dict]] = {}
+    for item in filter(None, text.split(",")):
+        name, sep, spec = item.partition("=")
+        if not sep:
+            name, spec = item, item
+        kind, _, settings = spec.partition(":")
+        if kind not in AGENTS:
+            raise SystemExit(f"--methods: {kind!r} is no agent; agents: {sorted(AGENTS)}")
+        config = {}
+        for pair in filter(None, settings.split("+")):
+            key, sep, value = pair.partition("=")
+            if not sep:
+                raise SystemExit(f"--methods: write a variant's config as key=value, got {pair!r}")
+            try:
+                config[key] = json.loads(value)
+            except json.JSONDecodeError:
+                config[key] = value
+        methods[name] = (kind, config)
+    return methods
+
+
+def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: int,
+             episodes: int, device: str) -> dict:
+    """Train one agent for ``minutes`` of wall clock, then score it (not timed)."""
+    env = imle_gym.make(demos.env_id, **demos.env_kwargs)
+    cls = AGENTS[kind]
+    agent = cls("MlpPolicy", env, seed=seed, device=device, **{**cpu_preset(cls), **config})
+    print(f"\n{name}: {minutes:g} min, seed {seed}")
+    start = time.perf_counter()
+    agent.learn(demos, max_minutes=minutes, progress_bar=True, log_interval=500)
+    trained = time.perf_counter() - start
+    result = evaluate(agent, n_episodes=episodes)
+    return {"method": name, "agent": kind, "config": config, "minutes": minutes, "seed": seed,
+            "train_seconds": trained, "gradient_steps": agent.num_steps,
+            "score": result.score, "success_rate": result.success_rate,
+            "mean_return": float(result.returns.mean()), "episodes": episodes,
+            "machine": machine()}
+
+
+def write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str))
+    os.replace(tmp, path)
+
+
+def summarise(folder: Path, task: str, methods: list[str]) -> None:
+    """Table and plot of every saved run in ``folder`` (mean over seeds)."""
+    runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*min_seed*.json"))]
+    minutes = sorted({r["minutes"] for r in runs})
+    names = [m for m in methods if any(r["method"] == m for r in runs)]
+    names += sorted({r["method"] for r in runs} - set(names))
+    rows, curves = [], {}
+    for name in names:
+        row, curve = [LABELS.get(name, name)], []
+        for m in minutes:
+            here = [r for r in runs if r["method"] == name and r["minutes"] == m]
+            if not here:
+                row.append("-")
+                continue
+            score = sum(r["score"] for r in here) / len(here)
+            success = sum(r["success_rate"] for r in here) / len(here)
+            steps = sum(r["gradient_steps"] for r in here) / len(here)
+            row.append(f"{score:.3f} ({success:.0%}, {steps:,.0f} steps)")
+            curve.append((m, score))
+        rows.append(row)
+        curves[name] = curve
+    header = ["method", *[f"{m:g} min" for m in minutes]]
+    table = markdown_table(header, rows)
+    seeds = sorted({r["seed"] for r in runs})
+    table += (f"\n\n{task}: score on {runs[0]['episodes'] if runs else 0} test episodes "
+              f"(success, gradient steps), mean over seeds {seeds}; "
+              f"{runs[0]['machine']['cpu'] if runs else ''}")
+    (folder.parent / f"wallclock_{task}.md").write_text(table + "\n")
+    print(table)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, curve in curves.items():
+        if curve:
+            ax.plot(*zip(*curve), marker="o", label=LABELS.get(name, name))
+    ax.set_title(f"{task}: score after a training time budget")
+    finish_plot(fig, ax, folder.parent / f"wallclock_{task}.png", "training minutes",
+                "test score", (0, 1), 8, 120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="1 seed, 10 and 20 minutes")
+    parser.add_argument("--task", choices=["pusht", "ur3"], default="pusht")
+    parser.add_argument("--methods", default="imle,diffusion,flow")
+    parser.add_argument("--minutes", help="comma-separated training budgets")
+    parser.add_argument("--seeds", help="comma-separated training seeds")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the runs already saved in the output folder")
+    parser.add_argument("--out", default="results/bench")
+    add_device_argument(parser)
+    args = parser.parse_args()
+    cfg = dict(QUICK if args.quick else FULL)
+    if args.minutes:
+        cfg["minutes"] = [float(v) for v in args.minutes.split(",")]
+    if args.seeds:
+        cfg["seeds"] = [int(v) for v in args.seeds.split(",")]
+    methods = parse_methods(args.methods)
+    folder = Path(args.out) / f"wallclock_{args.task}"
+    folder.mkdir(parents=True, exist_ok=True)
+    saved = list(folder.glob("*min_seed*.json"))
+    if saved and not args.resume:
+        raise SystemExit(f"{folder} holds {len(saved)} saved runs: pass --resume to keep "
+                         "them and run the rest, or choose another --out")
+    demos = demo_store.load(shipped_demos(args.task))
+    for minutes in cfg["minutes"]:
+        for name, (kind, config) in methods.items():
+            for seed in cfg["seeds"]:
+                path = folder / f"{name}_{minutes:g}min_seed{seed}.json"
+                if path.exists():
+                    continue
+                write_json(path, run_once(name, kind, config, demos, minutes, seed,
+                                          args.episodes, args.device))
+    summarise(folder, args.task, list(methods))
+
+
+if __name__ == "__main__":
+    main()
