@@ -16,18 +16,25 @@ import numpy as np
 
 from imle_agents.evaluation import EvalResult, evaluate
 
-#: The CPU preset of the main job: a small UNet that trains well in minutes on 2 cores.
+#: The CPU preset of the main job: a small UNet that trains well in minutes on 2 cores;
+#: bf16 candidates, and each matched latent reused for 4 visits (about 2.2x the steps
+#: in the same time on Push-T: docs/benchmarks.md).
 CPU_PRESET = {"down_dims": (64, 128, 256), "learning_rate": 3e-4, "warmup_steps": 200,
-              "candidate_autocast": True}
+              "candidate_autocast": True, "candidate_reuse": 4}
 
 
-def cpu_preset(agent_class) -> dict:
+def cpu_preset(agent_class, reuse_latents: bool = True) -> dict:
     """:data:`CPU_PRESET` restricted to the keys ``agent_class``'s config has (the
-    baselines have no ``candidate_autocast``)."""
+    baselines have no ``candidate_autocast`` or ``candidate_reuse``). Suites that
+    compare methods at equal gradient steps pass ``reuse_latents=False``: every IMLE
+    step then matches afresh, as Algorithm 1 is written."""
     from dataclasses import fields
 
     known = {f.name for f in fields(agent_class.config_class)}
-    return {k: v for k, v in CPU_PRESET.items() if k in known}
+    preset = {k: v for k, v in CPU_PRESET.items() if k in known}
+    if not reuse_latents and "candidate_reuse" in preset:
+        preset["candidate_reuse"] = 1
+    return preset
 
 
 def write_video(path: Path, clips: list[list[np.ndarray]], fps: int = 10) -> Path:

@@ -112,7 +112,8 @@ def get_agent(method: str, checkpoints: dict[str, str], steps: int, seed: int,
     if kind in checkpoints:
         return cls.load(checkpoints[kind], device=device), 0.0
     env = imle_gym.make("imle/PushT-v0")
-    agent = cls("MlpPolicy", env, seed=seed, device=device, **cpu_preset(cls), **extra)
+    preset = cpu_preset(cls, reuse_latents=False)  # equal gradient steps: Algorithm 1
+    agent = cls("MlpPolicy", env, seed=seed, device=device, **preset, **extra)
     start = time.perf_counter()
     agent.learn(str(SHIPPED), n_steps=steps, progress_bar=True)
     return agent, (time.perf_counter() - start) / 60

@@ -49,7 +49,7 @@ def train_and_score(kind: str, demos, seed: int, steps: int, eval_every: int,
                     episodes: int, device: str = "cpu") -> list[tuple[int, float, float]]:
     env = imle_gym.make(demos.env_id, **demos.env_kwargs)
     agent = AGENTS[kind]("MlpPolicy", env, seed=seed, device=device,
-                         **cpu_preset(AGENTS[kind]))
+                         **cpu_preset(AGENTS[kind], reuse_latents=False))
     scores = EvalCallback(demos.env_id, eval_every, episodes, env_kwargs=demos.env_kwargs,
                           n_envs=episodes)
     agent.learn(demos, n_steps=steps, callback=scores, progress_bar=True)

@@ -88,10 +88,11 @@ AGENT_VARIANTS = {
     "DDPM (Diffusion)": ("diffusion", {}, 1),
     "Flow matching": ("flow", {}, 1),
     "IMLE m=20, fp32 candidates": ("imle", {"candidate_autocast": False}, 1),
-    "IMLE m=20, bf16 candidates (CPU preset)": ("imle", {"candidate_autocast": True}, 1),
+    "IMLE m=20, bf16 candidates": ("imle", {"candidate_autocast": True, "candidate_reuse": 1}, 1),
     "IMLE m=10, bf16": ("imle", {"candidate_autocast": True, "n_samples": 10}, 1),
     "IMLE m=20, bf16, reuse 2": ("imle", {"candidate_autocast": True, "candidate_reuse": 2}, 2),
-    "IMLE m=20, bf16, reuse 4": ("imle", {"candidate_autocast": True, "candidate_reuse": 4}, 4),
+    "IMLE m=20, bf16, reuse 4 (CPU preset)": ("imle", {"candidate_autocast": True,
+                                                       "candidate_reuse": 4}, 4),
 }
 
 

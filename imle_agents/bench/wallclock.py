@@ -11,9 +11,10 @@ on; evaluation time not counted). Methods run one after another, never side by s
 ``OUT/wallclock_<task>/<method>_<M>min_seed<S>.json`` as it finishes, so ``--resume``
 continues a suite cut into parts; the table and plot are rebuilt from all saved runs.
 
-``--methods`` takes ``imle``, ``diffusion``, ``flow``, and variants written
-``name=kind:key=value+key=value`` (for example ``reuse4=imle:candidate_reuse=4``), which
-train with those config keys over the CPU preset.
+``--methods`` takes ``imle``, ``diffusion``, ``flow`` (each with the CPU preset of
+imle_agents/report.py), and variants written ``name=kind:key=value+key=value`` (for
+example ``reuse1=imle:candidate_reuse=1``), which train with those config keys over the
+CPU preset. Each saved run records the whole config it trained with.
 
 Presets: ``--quick``: 1 seed, 10 and 20 minutes (Push-T: about 95 minutes in all).
 Full: 5, 10, 20, 40, 80 minutes, seeds 0 and 1 (many hours: run it in parts).
@@ -69,7 +70,8 @@ def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: in
     """Train one agent for ``minutes`` of wall clock, then score it (not timed)."""
     env = imle_gym.make(demos.env_id, **demos.env_kwargs)
     cls = AGENTS[kind]
-    agent = cls("MlpPolicy", env, seed=seed, device=device, **{**cpu_preset(cls), **config})
+    config = {**cpu_preset(cls), **config}  # recorded whole: the preset may change
+    agent = cls("MlpPolicy", env, seed=seed, device=device, **config)
     print(f"\n{name}: {minutes:g} min, seed {seed}")
     start = time.perf_counter()
     agent.learn(demos, max_minutes=minutes, progress_bar=True, log_interval=500)

@@ -44,11 +44,11 @@ def test_single_task_envs_are_done_quickly():
         env.reset(seed=0)
         expert = KitchenExpert()
         expert.reset(seed=0)
-        for step in range(limit):
+        for _ in range(limit):
             *_, terminated, _, info = env.step(expert.act(env.unwrapped))
             if terminated:
                 break
-        assert info["tasks_completed"] == [task], (task, step)
+        assert info["tasks_completed"] == [task], task
 
 
 def test_every_order_of_the_four_tasks_is_drawn_about_equally():

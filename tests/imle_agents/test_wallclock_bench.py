@@ -1,0 +1,48 @@
+"""``imle bench wallclock``: method variants parse as documented, a saved suite is never
+overwritten without ``--resume``, and ``--resume`` skips the runs already saved."""
+
+import json
+import sys
+
+import pytest
+
+from imle_agents.bench import wallclock
+
+
+def test_methods_and_variants_parse():
+    methods = wallclock.parse_methods("imle,reuse4=imle:candidate_reuse=4+n_samples=10,flow")
+    assert methods == {"imle": ("imle", {}),
+                       "reuse4": ("imle", {"candidate_reuse": 4, "n_samples": 10}),
+                       "flow": ("flow", {})}
+    with pytest.raises(SystemExit, match="no agent"):
+        wallclock.parse_methods("imle,gan")
+    with pytest.raises(SystemExit, match="key=value"):
+        wallclock.parse_methods("x=imle:candidate_reuse")
+
+
+def saved_run(folder, name, minutes, seed, score):
+    record = {"method": name, "agent": "imle", "config": {}, "minutes": minutes, "seed": seed,
+              "train_seconds": 60.0 * minutes, "gradient_steps": 100, "score": score,
+              "success_rate": 0.0, "mean_return": 0.0, "episodes": 3,
+              "machine": {"cpu": "test"}}
+    wallclock.write_json(folder / f"{name}_{minutes:g}min_seed{seed}.json", record)
+
+
+def test_saved_runs_need_resume_and_are_kept(tmp_path, monkeypatch):
+    folder = tmp_path / "wallclock_pusht"
+    folder.mkdir()
+    saved_run(folder, "imle", 1.0, 0, 0.25)
+    argv = ["wallclock", "--minutes", "1", "--seeds", "0", "--methods", "imle",
+            "--episodes", "3", "--out", str(tmp_path)]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit, match="--resume"):
+        wallclock.main()
+    trained = []
+    monkeypatch.setattr(wallclock, "run_once", lambda *a, **k: trained.append(a))
+    monkeypatch.setattr(sys, "argv", argv + ["--resume"])
+    wallclock.main()
+    assert trained == []  # the saved run is the result; nothing trained again
+    saved = json.loads((folder / "imle_1min_seed0.json").read_text())
+    assert saved["score"] == 0.25
+    table = (tmp_path / "wallclock_pusht.md").read_text()
+    assert "0.250" in table and (tmp_path / "wallclock_pusht.png").exists()
