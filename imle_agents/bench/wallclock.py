@@ -31,6 +31,7 @@ from pathlib import Path
 import imle_gym
 from imle_agents import AGENTS
 from imle_agents.bench.common import add_device_argument, finish_plot, machine, markdown_table
+from imle_agents.bench.sample_efficiency import METHODS
 from imle_agents.evaluation import evaluate
 from imle_agents.report import cpu_preset
 from imle_gym import demos as demo_store
@@ -38,7 +39,7 @@ from imle_gym.demos.shipped import shipped_demos
 
 QUICK = {"minutes": [10.0, 20.0], "seeds": [0]}
 FULL = {"minutes": [5.0, 10.0, 20.0, 40.0, 80.0], "seeds": [0, 1]}
-LABELS = {"imle": "IMLE", "diffusion": "Diffusion (DDPM 100)", "flow": "Flow (1 step)"}
+LABELS = {kind: label for label, kind in METHODS.items()}  # the suites' one naming
 
 
 def parse_methods(text: str) -> dict[str, tuple[str, dict]]:
