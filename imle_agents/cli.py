@@ -1,5 +1,5 @@
 """The imle command: train, evaluate, fine-tune, export and benchmark policies, collect,
-inspect, replay, import and export demos, and serve or record from robots.
+inspect, replay, import, export and render demos, and serve or record from robots.
 
 Each subcommand is a thin shell over a library function, so everything it does is also
 available from Python.
@@ -91,46 +91,6 @@ def cmd_demo(args: argparse.Namespace) -> None:
     main_job(args.out, args.demos, minutes=args.minutes, episodes=args.episodes, seed=args.seed)
 
 
-def _agent_class(name: str):
-    from imle_agents import AGENTS
-
-    if name not in AGENTS:
-        raise SystemExit(f"unknown agent {name!r}; choose one of {sorted(AGENTS)}")
-    return AGENTS[name]
-
-
-def cmd_train(args: argparse.Namespace) -> None:
-    import imle_gym
-    from imle_agents.common.observations import default_policy
-    from imle_agents.report import cpu_preset, plot_training
-    from imle_gym import demos as demo_store
-
-    cls = _agent_class(args.agent)
-    ds = demo_store.load(args.demos)
-    env_id = args.env or ds.env_id
-    if env_id is None:
-        raise SystemExit("the demo file names no env: pass --env")
-    out = Path(args.out)
-    checkpoint = out / "agent.zip"
-    if checkpoint.exists() and not args.overwrite and not args.resume:
-        raise SystemExit(f"{checkpoint} exists; pass --overwrite, or --resume to continue it")
-    if args.resume:
-        agent = cls.load(args.resume)
-    else:
-        preset = cpu_preset(cls) if args.preset == "cpu" else {}
-        config = {**preset, **_parse_kwargs(args.config)}
-        env = imle_gym.make(env_id, **ds.env_kwargs)
-        policy = args.policy or default_policy(env.observation_space)
-        agent = cls(policy, env, seed=args.seed, verbose=args.verbose, **config)
-    agent.learn(ds, n_steps=args.steps, n_epochs=args.epochs, max_minutes=args.minutes,
-                progress_bar=True, log_interval=args.log_interval)
-    out.mkdir(parents=True, exist_ok=True)
-    agent.save(checkpoint)
-    (out / "train_log.json").write_text(json.dumps(agent.logs, indent=2))
-    plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
-    print(f"{agent.num_steps} steps; checkpoint {checkpoint}")
-
-
 def _checkpoint_class(path: str):
     """The agent class a checkpoint holds."""
     from imle_agents.common.checkpoint import read_meta
@@ -159,7 +119,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
         raise SystemExit("--consistency applies to IMLE checkpoints only")
     agent = cls.load(args.checkpoint, **overrides)
     result = evaluate(agent, args.env, args.episodes, seed=args.seed, n_envs=args.n_envs,
-                      record_episodes=4 if args.video else 0)
+                      record_episodes=4 if args.video else 0, async_envs=args.async_envs)
     print_table({Path(args.checkpoint).name: result})
     if args.video:
         write_video(Path(args.video), result.frames)
@@ -262,24 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("train", help="train an agent on a demo file")
-    p.add_argument("--env", default=None, help="env id (default: the one the demos name)")
-    p.add_argument("--demos", required=True)
-    p.add_argument("--agent", default="imle")
-    p.add_argument("--policy", default=None, help="MlpPolicy | CnnPolicy | MultiInputPolicy")
-    p.add_argument("--steps", type=int, default=None, help="gradient steps")
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
-    p.add_argument("--preset", choices=["cpu", "paper"], default="cpu",
-                   help="cpu: small UNet (64/128/256); paper: 256/512/1024")
-    p.add_argument("--config", action="append", help="agent config key=value")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="folder for agent.zip and logs")
-    p.add_argument("--resume", default=None, help="checkpoint to continue training")
-    p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--log-interval", type=int, default=100)
-    p.add_argument("--verbose", type=int, default=0)
-    p.set_defaults(func=cmd_train)
+    from imle_agents.train_cli import add_parser as add_train
+
+    add_train(sub, _parse_kwargs)
 
     p = sub.add_parser("eval", help="evaluate a checkpoint on seeded episodes")
     p.add_argument("checkpoint")
@@ -287,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=100000, help="first test seed")
     p.add_argument("--n-envs", type=int, default=10)
+    p.add_argument("--async-envs", action="store_true",
+                   help="step the envs in worker processes (pixel observations: faster)")
     p.add_argument("--consistency", choices=["on", "off"], default=None)
     p.add_argument("--video", default=None, help="mp4 of the first four episodes")
     p.add_argument("--json", default=None, help="write the result as JSON here")
@@ -385,7 +332,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # ``imle train --nproc`` relaunches itself with them
     try:
         if args.command == "bench":
             args.func(args, args.suite_args)

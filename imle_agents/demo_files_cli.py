@@ -8,6 +8,8 @@
 - ``export-demos FILE --format robomimic -o FILE2``: a robomimic-task file of this
   package's earlier form (flat ``obs/state``) in robomimic's own form
   (:mod:`imle_gym.demos.robomimic_layout`).
+- ``render-obs FILE --obs-type pixels_agent_pos [--size N] [-o FILE2]``: camera images
+  re-rendered from ``states`` and stored in the file (:mod:`imle_gym.demos.rendering`).
 """
 
 from __future__ import annotations
@@ -42,6 +44,31 @@ def add_parsers(sub, parse_kwargs) -> None:
                    help="robomimic: skip the replay that adds model_file and final observations")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_export)
+    add_render_parser(sub)
+
+
+def add_render_parser(sub) -> None:
+    p = sub.add_parser("render-obs", help="re-render image observations from a demo file's "
+                       "states and store them in it")
+    p.add_argument("file")
+    p.add_argument("--obs-type", default="pixels_agent_pos",
+                   help="the env's obs_type to render (pixels, pixels_agent_pos)")
+    p.add_argument("--size", type=int, default=None,
+                   help="image side in pixels (default the env's: 96 Push-T/UR3, 84 robomimic)")
+    p.add_argument("-o", "--out", default=None, help="write a new file (default: in place)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace stored images of these keys (and an existing --out file)")
+    p.set_defaults(func=cmd_render)
+
+
+def cmd_render(args: argparse.Namespace) -> None:
+    from imle_gym import demos
+    from imle_gym.demos.rendering import render_into_file
+
+    path = render_into_file(args.file, args.obs_type, size=args.size, out=args.out,
+                            overwrite=args.overwrite)
+    ds = demos.load(path)
+    print(f"{len(ds)} episodes, obs {ds.summary()['obs']} -> {path}")
 
 
 def cmd_import(args: argparse.Namespace, env_kwargs: dict) -> None:

@@ -11,8 +11,8 @@ import math
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
+from imle_agents.common import distributed
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.policy import ChunkSampler
@@ -105,9 +105,9 @@ class DiffusionAgent(BaseAgent):
     def _build_sampler(self) -> DDPMSampler:
         return DDPMSampler(self.config)
 
-    def _loss(self, policy, cond, actions, indices=None):
-        t = torch.randint(0, self.config.n_train_steps, (len(actions),), device=actions.device)
-        noise = torch.randn_like(actions)
+    def _losses(self, policy, cond, actions, indices=None):
+        t = distributed.randint(self.config.n_train_steps, (len(actions),), actions.device)
+        noise = distributed.randn(actions.shape, actions.device)
         a = policy.sampler.alphas_cumprod[t].view(-1, 1, 1)
         noisy = a.sqrt() * actions + (1 - a).sqrt() * noise
-        return F.mse_loss(policy.generator(noisy, cond, t), noise)
+        return (policy.generator(noisy, cond, t) - noise).square().flatten(1).mean(dim=1)

@@ -3,11 +3,16 @@
 The task score of an episode is its maximum reward (Push-T's coverage-based reward makes
 that Diffusion Policy's metric); success is ``info["is_success"]`` at any step. Every
 episode is seeded by itself (``seed, seed+1, ...``; 50 test seeds from 100000 by
-default), so scores do not depend on the number of parallel envs.
+default), so scores do not depend on the number of parallel envs, nor on whether they
+step in this process or in worker processes (``async_envs=True``: Gymnasium's
+``AsyncVectorEnv``, worth it where stepping or rendering the env costs more than the
+policy, as for pixel observations).
 """
 
 from __future__ import annotations
 
+import functools
+import multiprocessing
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -77,11 +82,13 @@ def evaluate(
     deterministic: bool = False,
     record_episodes: int = 0,
     progress_bar: bool = True,
+    async_envs: bool = False,
 ) -> EvalResult:
     """Roll ``agent`` out for ``n_episodes`` seeded episodes; record the first few.
 
     :param env_id: defaults to the env the agent was trained for.
     :param record_episodes: how many of the first episodes to keep rendered frames of.
+    :param async_envs: step the ``n_envs`` envs in worker processes (same results).
     """
     env_id = env_id or agent.env_id
     if env_id is None:
@@ -90,8 +97,16 @@ def evaluate(
     if record_episodes:
         kwargs["render_mode"] = "rgb_array"
     n_envs = max(1, min(n_envs, n_episodes))
-    envs = gym.vector.SyncVectorEnv([lambda: imle_gym.make(env_id, **kwargs)] * n_envs)
-    max_steps = envs.envs[0].spec.max_episode_steps or 1000
+    make = functools.partial(imle_gym.make, env_id, **kwargs)
+    if async_envs:
+        # Workers come from a fresh server process, not a fork of this one: a fork of a
+        # process that has rendered with EGL (MuJoCo) hangs in the child's renderer.
+        methods = multiprocessing.get_all_start_methods()
+        context = "forkserver" if "forkserver" in methods else "spawn"
+        envs = gym.vector.AsyncVectorEnv([make] * n_envs, context=context)
+    else:
+        envs = gym.vector.SyncVectorEnv([make] * n_envs)
+    max_steps = envs.get_attr("spec")[0].max_episode_steps or 1000
     scores, successes, lengths, frames, returns, tasks = [], [], [], [], [], []
     bar = tqdm(total=n_episodes, desc=f"eval {env_id}", unit="ep", disable=not progress_bar)
     try:
@@ -108,7 +123,7 @@ def evaluate(
             running = np.ones(n_envs, dtype=bool)
             running[count:] = False  # spare envs of the last round are ignored
             record = [i for i in range(count) if first + i < record_episodes]
-            clips = {i: [envs.envs[i].render()] for i in record}
+            clips = {i: [frame] for i, frame in _frames(envs, record).items()}
             start = np.ones(n_envs, dtype=bool)
             for _ in range(max_steps):
                 actions, state = agent.predict(obs, state=state, episode_start=start,
@@ -123,9 +138,8 @@ def evaluate(
                     for i in np.flatnonzero(running):
                         done_tasks[i] = list(infos["tasks_completed"][i])
                 length += running
-                for i in record:
-                    if running[i]:
-                        clips[i].append(envs.envs[i].render())
+                for i, frame in _frames(envs, [i for i in record if running[i]]).items():
+                    clips[i].append(frame)
                 running &= ~(terminated | truncated)
                 if not running.any():
                     break
@@ -142,3 +156,12 @@ def evaluate(
     return EvalResult(np.array(scores), np.array(successes), np.array(lengths),
                       [seed + i for i in range(n_episodes)], frames, np.array(returns),
                       tasks if any(t is not None for t in tasks) else None)
+
+
+def _frames(envs, indices: list[int]) -> dict[int, np.ndarray]:
+    """Rendered frames of the envs at ``indices`` (through the vector env, so that worker
+    processes render their own)."""
+    if not indices:
+        return {}
+    frames = envs.call("render")
+    return {i: frames[i] for i in indices}

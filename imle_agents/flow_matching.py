@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
+from imle_agents.common import distributed
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.policy import ChunkSampler
@@ -55,9 +55,9 @@ class FlowMatchingAgent(BaseAgent):
     def _build_sampler(self) -> EulerFlowSampler:
         return EulerFlowSampler(self.config.n_inference_steps)
 
-    def _loss(self, policy, cond, actions, indices=None):
-        noise = torch.randn_like(actions)
-        t = torch.rand(len(actions), device=actions.device)
+    def _losses(self, policy, cond, actions, indices=None):
+        noise = distributed.randn(actions.shape, actions.device)
+        t = distributed.rand((len(actions),), actions.device)
         x_t = t.view(-1, 1, 1) * actions + (1 - t.view(-1, 1, 1)) * noise
         velocity = policy.generator(x_t, cond, t * TIME_SCALE)
-        return F.mse_loss(velocity, actions - noise)
+        return (velocity - (actions - noise)).square().flatten(1).mean(dim=1)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
+from imle_agents.common import distributed
 from imle_agents.common.base import BaseAgent
 from imle_agents.common.config import AgentConfig
 from imle_agents.common.context import EnvContext
@@ -35,6 +36,9 @@ class IMLEConfig(AgentConfig):
     n_candidates: int = 32  # candidates per re-plan with consistency
     consistency_steps: int | None = None  # overlapping steps compared (None: all T_p - T_a)
     reset_period: int = 10  # every this many re-plans, pick at random instead
+    #: How a reset re-plan picks: "random" (the paper), or "nearest_gaussian" (the
+    #: authors' code: the candidate nearest a fresh N(0, I) draw in normalised units).
+    reset_choice: str = "random"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -43,6 +47,9 @@ class IMLEConfig(AgentConfig):
                                "must be at least 1")
         if self.epsilon < 0:
             raise InvalidInput(f"epsilon must be >= 0, got {self.epsilon}")
+        if self.reset_choice not in ("random", "nearest_gaussian"):
+            raise InvalidInput(f"reset_choice must be 'random' or 'nearest_gaussian', got "
+                               f"{self.reset_choice!r}")
 
 
 class LatentCache:
@@ -73,7 +80,7 @@ def select_latents(generator: Generator, cond: torch.Tensor, targets: torch.Tens
     the nearest of ``n_samples`` candidates at distance >= ``epsilon``, and whether it
     has one (``keep``)."""
     batch, m = targets.shape[0], n_samples
-    z = torch.randn((batch, m, *targets.shape[1:]), device=targets.device)
+    z = distributed.randn((batch, m, *targets.shape[1:]), targets.device)
     with torch.no_grad(), torch.autocast(targets.device.type, torch.bfloat16,
                                          enabled=candidate_autocast):
         candidates = generator(z.flatten(0, 1), cond.detach().repeat_interleave(m, dim=0))
@@ -89,12 +96,24 @@ def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor
                  n_samples: int = 20, epsilon: float = 0.03,
                  candidate_autocast: bool = False, cache: LatentCache | None = None,
                  indices=None) -> torch.Tensor | None:
-    """Conditional RS-IMLE loss (the paper's Algorithm 1), computed efficiently.
+    """Conditional RS-IMLE loss (the paper's Algorithm 1): the mean of
+    :func:`rs_imle_losses`, None when no datapoint has a candidate beyond epsilon."""
+    losses = rs_imle_losses(generator, cond, targets, n_samples, epsilon, candidate_autocast,
+                            cache, indices)
+    return None if losses is None else losses.mean()
+
+
+def rs_imle_losses(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
+                   n_samples: int = 20, epsilon: float = 0.03,
+                   candidate_autocast: bool = False, cache: LatentCache | None = None,
+                   indices=None) -> torch.Tensor | None:
+    """Per-datapoint RS-IMLE losses (the paper's Algorithm 1), computed efficiently.
 
     For each datapoint i: generate ``n_samples`` candidates from its own condition,
     measure ``d_ij = ||A_i - G(z_j, o_i)||_2`` on the flattened chunks, reject
     ``d_ij < epsilon``, and take the nearest remaining candidate. The loss is the mean of
-    those nearest distances over datapoints that have one; None when none has.
+    those nearest distances over datapoints that have one (this returns them, one per
+    kept datapoint); None when none has.
 
     Only the selected candidate carries gradient, so candidates are generated without
     gradient and the generator is re-run on the selected latents alone: the same loss
@@ -109,7 +128,7 @@ def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor
         if not keep.any():
             return None
         prediction = generator(chosen[keep], cond[keep])
-        return (prediction - targets[keep]).flatten(1).norm(dim=-1).mean()
+        return (prediction - targets[keep]).flatten(1).norm(dim=-1)
     rows = torch.as_tensor(indices, device=cache.uses_left.device)
     fresh = cache.uses_left[rows] == 0
     chosen = cache.z[rows].clone()
@@ -127,7 +146,7 @@ def rs_imle_loss(generator: Generator, cond: torch.Tensor, targets: torch.Tensor
     cache.uses_left[rows[keep][rejected]] = 0
     if rejected.all():
         return None
-    return distances[~rejected].mean()
+    return distances[~rejected]
 
 
 def rs_imle_loss_reference(generator: Generator, cond: torch.Tensor, targets: torch.Tensor,
@@ -173,10 +192,10 @@ class IMLEAgent(BaseAgent):
         self._latent_cache = (LatentCache(n_windows, self.chunk_shape, reuse, self.device)
                               if reuse > 1 else None)
 
-    def _loss(self, policy, cond, actions, indices=None):
+    def _losses(self, policy, cond, actions, indices=None):
         cfg = self.config
         cache = self._latent_cache if indices is not None else None
-        return rs_imle_loss(policy.generator, cond, actions, cfg.n_samples, cfg.epsilon,
+        return rs_imle_losses(policy.generator, cond, actions, cfg.n_samples, cfg.epsilon,
                             cfg.candidate_autocast and policy.training, cache, indices)
 
     def _plan(self, obs: dict[str, torch.Tensor], envs: list[EnvContext]) -> torch.Tensor:
@@ -188,10 +207,16 @@ class IMLEAgent(BaseAgent):
         policy = self.ema.averaged
         candidates = policy.candidates(obs, z.view(len(envs), k, *shape).to(self.device))
         norm = policy.action_normalizer.normalize  # compare in normalised units
-        previous = [None if e.previous_chunk is None or e.n_replans % cfg.reset_period == 0
-                    else norm(e.previous_chunk) for e in envs]
+        reset = [e.previous_chunk is None or e.n_replans % cfg.reset_period == 0 for e in envs]
+        previous = [None if r else norm(e.previous_chunk) for r, e in zip(reset, envs)]
         picks = consistent_choice(norm(candidates), previous, cfg.action_horizon,
                                   self.consistency_overlap)
+        if cfg.reset_choice == "nearest_gaussian":
+            for j, env in enumerate(envs):
+                if reset[j]:
+                    draw = torch.randn(shape, generator=env.generator).to(self.device)
+                    gaps = (norm(candidates[j]) - draw).flatten(1).norm(dim=1)
+                    picks[j] = int(gaps.argmin())
         return candidates[torch.arange(len(envs)), picks]
 
     @property

@@ -18,9 +18,11 @@ from imle_agents.evaluation import EvalResult, evaluate
 
 #: The CPU preset of the main job: a small UNet that trains well in minutes on 2 cores;
 #: bf16 candidates, and each matched latent reused for 4 visits (about 2.2x the steps
-#: in the same time on Push-T: docs/benchmarks.md).
+#: in the same time on Push-T: docs/benchmarks.md). Image encoders at half width in
+#: bf16 (2.7x IMLE's pixel step, 4.6x Diffusion's: ``imle bench pixel-step``).
 CPU_PRESET = {"down_dims": (64, 128, 256), "learning_rate": 3e-4, "warmup_steps": 200,
-              "candidate_autocast": True, "candidate_reuse": 4}
+              "candidate_autocast": True, "candidate_reuse": 4, "image_width": 32,
+              "image_bf16": True}
 
 
 def cpu_preset(agent_class, reuse_latents: bool = True) -> dict:

@@ -6,7 +6,9 @@ policy is one torch module, :class:`~imle_agents.common.policy.ChunkPolicy`, whi
 the networks, the method's sampler and the normalisers. A subclass says only what makes
 its objective different, always explicitly:
 
-- ``_loss(policy, cond, actions, indices)``: the training loss for normalised chunks
+- ``_losses(policy, cond, actions, indices)``: the training loss of each datapoint for
+  normalised chunks, a vector (None when no datapoint counts); the trainer averages it
+  over the batch, or over the global batch when training runs on several processes
   (``indices``: the batch's training windows, None for validation batches);
 - ``_start_training(n_windows)`` (optional): called as ``learn`` builds its windows;
 - ``_build_sampler()``: the module that turns a condition and a latent into a chunk
@@ -40,9 +42,13 @@ from imle_gym.errors import InvalidInput
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
+    """"auto": CUDA when present, else the CPU; under torchrun a CUDA device is the
+    rank's own GPU (``LOCAL_RANK``)."""
+    from imle_agents.common.distributed import device_for_rank
+
     if str(device) == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    return device_for_rank(torch.device(device))
 
 
 class BaseAgent:
@@ -108,11 +114,15 @@ class BaseAgent:
         self._context: PolicyContext | None = None
 
     # -- what subclasses define --------------------------------------------------------
-    def _loss(self, policy: ChunkPolicy, cond: torch.Tensor, actions: torch.Tensor,
-              indices: np.ndarray | None = None) -> torch.Tensor | None:
-        """Training loss of ``policy`` for conditions (B, C) and normalised chunks
-        (B, T_p, A) of the training windows ``indices`` (None: validation); None skips
-        the step."""
+    def _losses(self, policy: ChunkPolicy, cond: torch.Tensor, actions: torch.Tensor,
+                indices: np.ndarray | None = None) -> torch.Tensor | None:
+        """Training loss of each counted datapoint (a vector) of ``policy`` for
+        conditions (B, C) and normalised chunks (B, T_p, A) of the training windows
+        ``indices`` (None: validation); None when no datapoint counts (the step is
+        skipped). The trainer takes the mean (over every rank's datapoints under
+        torchrun). Random draws go through :mod:`~imle_agents.common.distributed`'s
+        ``randn`` / ``rand`` / ``randint`` so that a deterministic multi-process test
+        can split one batch's draws by rows."""
         raise NotImplementedError
 
     def _start_training(self, n_windows: int) -> None:
@@ -305,8 +315,13 @@ class BaseAgent:
         """Write one zip: config, spaces, the policy and its EMA (weights and normaliser
         buffers), and the optimiser state for resuming. ``include_optimizer=False``
         writes an inference-only checkpoint (the EMA policy alone) that loads and
-        predicts identically but cannot resume training where it stopped."""
+        predicts identically but cannot resume training where it stopped. Under
+        torchrun only rank 0 writes (every rank holds the same weights)."""
+        from imle_agents.common.distributed import is_main_process
+
         self._require_trained()
+        if not is_main_process():
+            return Path(path)
         meta = {
             "agent_class": type(self).__name__, "library_version": __version__,
             "policy": self.policy_alias, "config": self.config.to_dict(), "seed": self.seed,

@@ -22,6 +22,8 @@ class AgentConfig:
     n_groups: int = 8  # GroupNorm groups in the UNet
     mlp_hidden: tuple[int, ...] = (256, 256)  # hidden widths of the "mlp" backbone
     crop_fraction: float = 0.9  # random crop (train) / centre crop (eval) of images
+    image_width: int = 64  # ResNet-18-GN first-stage channels (64: the paper's encoder)
+    image_bf16: bool = False  # image encoders in bfloat16 autocast while training
     batch_size: int = 64
     learning_rate: float = 1e-4  # AdamW
     weight_decay: float = 1e-6
@@ -54,6 +56,8 @@ class AgentConfig:
                     f"by {multiple}, got {self.pred_horizon}; change either, or use "
                     "backbone='mlp'"
                 )
+        if self.image_width < 8:
+            raise InvalidInput(f"image_width must be at least 8, got {self.image_width}")
         if not 0.0 < self.crop_fraction <= 1.0:
             raise InvalidInput(f"crop_fraction must be in (0, 1], got {self.crop_fraction}")
         if not 0.0 <= self.ema_decay < 1.0:

@@ -1,4 +1,5 @@
-"""Per-dimension min-max scaling to [-1, 1], fitted on training data; images to [0, 1].
+"""Per-dimension min-max scaling to [-1, 1], fitted on training data (images are scaled
+by the observation encoder, imle_agents/nets/obs_encoder.py).
 
 The statistics are buffers of a module (as LeRobot keeps them), so they live in the
 policy's ``state_dict``, move with ``.to(device)`` and are folded into an export.
@@ -71,8 +72,3 @@ def _range(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise InvalidInput("cannot fit a normaliser on data with NaN or inf")
     return flat.min(axis=0).astype(np.float32), flat.max(axis=0).astype(np.float32)
 
-
-def images_to_unit(x: torch.Tensor) -> torch.Tensor:
-    """uint8 HWC images (..., H, W, C) to float CHW in [0, 1]."""
-    lead = list(range(x.ndim - 3))  # explicit axes: exporters take no negative ones
-    return x.permute(*lead, x.ndim - 1, x.ndim - 3, x.ndim - 2).float() / 255.0

@@ -20,7 +20,7 @@ from gymnasium import spaces
 from torch import nn
 
 from imle_agents.common.config import AgentConfig
-from imle_agents.common.normalizer import MinMaxNormalizer, images_to_unit
+from imle_agents.common.normalizer import MinMaxNormalizer
 from imle_agents.nets import ConditionalUnet1D, MlpGenerator, ObsEncoder
 
 BOX_KEY = "obs"  # the internal key of a Box observation
@@ -70,7 +70,8 @@ class ChunkPolicy(nn.Module):
         self.vector_keys = tuple(sorted(k for k in obs_spaces if k not in self.image_keys))
         vector_dims = {k: int(obs_spaces[k].shape[0]) for k in self.vector_keys}
         image_shapes = {k: tuple(obs_spaces[k].shape) for k in self.image_keys}
-        self.encoder = ObsEncoder(vector_dims, image_shapes, cfg.obs_horizon, cfg.crop_fraction)
+        self.encoder = ObsEncoder(vector_dims, image_shapes, cfg.obs_horizon, cfg.crop_fraction,
+                                  cfg.image_width, cfg.image_bf16)
         time_dim = cfg.timestep_embed_dim if time_conditioned else None
         if cfg.backbone == "unet":
             self.generator = ConditionalUnet1D(action_dim, self.encoder.out_dim, cfg.down_dims,
@@ -99,9 +100,10 @@ class ChunkPolicy(nn.Module):
         return self
 
     def normalize_obs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Windows (B, T_o, ...) in env units -> the encoder's inputs."""
+        """Windows (B, T_o, ...) in env units -> the encoder's inputs (vectors scaled to
+        [-1, 1]; images stay uint8 HWC: the encoder crops and scales them)."""
         out = {k: self.obs_normalizers[k].normalize(obs[k].float()) for k in self.vector_keys}
-        out.update({k: images_to_unit(obs[k]) for k in self.image_keys})
+        out.update({k: obs[k] for k in self.image_keys})
         return out
 
     def condition(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:

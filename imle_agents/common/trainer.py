@@ -3,7 +3,8 @@ budgets, callbacks, logging and validation, read top to bottom.
 
 ``setup_learn`` matches the demos to the agent's spaces, fits the normalisers (first
 run only), builds the windows and the budget (as SB3's ``_setup_learn``); ``loop`` runs
-the gradient steps. The objective itself is the agent's ``_loss``.
+the gradient steps. The objective itself is the agent's ``_losses``. Under torchrun
+the same loop runs on every rank, data-parallel (:mod:`~imle_agents.common.distributed`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from imle_agents.common import distributed
 from imle_agents.common import observations as inputs
 from imle_agents.common.budget import UNMEASURED, StepBudgetClock
 from imle_agents.common.callbacks import BaseCallback, EvalCallback, to_callback
@@ -47,6 +49,7 @@ class Trainer:
                                            weight_decay=cfg.weight_decay)
         self.num_steps = 0
         self.total_steps = 1
+        self.group = distributed.current()
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self._lr_factor)
 
     def _lr_factor(self, step: int) -> float:
@@ -72,6 +75,7 @@ class Trainer:
             self.fit_normalizers(train)
             if agent.env_id is None and demos.env_id:
                 agent.env_id, agent.env_kwargs = demos.env_id, demos.env_kwargs
+        self.join_processes()
         keys = list(agent.demo_keys.values())
         windows = demo_store.SequenceDataset(train, keys, cfg.obs_horizon, cfg.pred_horizon)
         valid_windows = (demo_store.SequenceDataset(valid, keys, cfg.obs_horizon,
@@ -87,6 +91,8 @@ class Trainer:
         planned = step_budget if clock is None else clock.planned
         self.total_steps = self.num_steps + planned
         callbacks = [c for c in (to_callback(callback),) if c is not None]
+        if not self.group.is_main:  # callbacks and evaluation run on rank 0 alone
+            callbacks, eval_env = [], None
         if eval_env is not None and eval_freq > 0:
             agent.eval_callback = EvalCallback(eval_env, eval_freq, n_eval_episodes,
                                                env_kwargs=agent.env_kwargs)
@@ -97,6 +103,19 @@ class Trainer:
             cb.init_callback(agent)
             cb.on_training_start({"run": run, "agent": agent})
         return run
+
+    def join_processes(self) -> None:
+        """Under torchrun: join the group, give every rank rank 0's weights, and give each
+        rank its own draws (unless the ranks split one batch by rows, for tests)."""
+        agent = self.agent
+        self.group = group = distributed.join(agent.device)
+        if not group.active:
+            return
+        distributed.broadcast_module(agent.policy)
+        distributed.broadcast_module(agent.ema.averaged)
+        if not group.rows_of_one_batch and agent.seed is not None:
+            agent._np_rng = np.random.default_rng([agent.seed, group.rank])
+            torch.manual_seed(agent.seed * 1_000_003 + group.rank)
 
     def fit_normalizers(self, train: demo_store.DemoDataset) -> None:
         """Fit the policy's normalisers on the training split; the EMA copy gets them too."""
@@ -113,8 +132,10 @@ class Trainer:
         agent, cb, clock = self.agent, run.callback, run.clock
         start, planned = self.num_steps, run.planned
         writer = self._tensorboard_writer()
+        group = self.group
         bar = tqdm(total=planned if planned < UNMEASURED else None, unit="step",
-                   desc=f"train {type(agent).__name__}", disable=not progress_bar)
+                   desc=f"train {type(agent).__name__}",
+                   disable=not progress_bar or not group.is_main)
         order, cursor = agent._np_rng.permutation(len(run.windows)), 0
         t0, losses, step = time.perf_counter(), [], 0
         if clock is not None:
@@ -124,25 +145,32 @@ class Trainer:
                 if cursor + run.batch > len(order):
                     order, cursor = agent._np_rng.permutation(len(run.windows)), 0
                 indices, cursor = order[cursor:cursor + run.batch], cursor + run.batch
+                if group.rows_of_one_batch:
+                    indices = indices[group.rank::group.world]
                 loss = self.train_step(run.windows.batch(indices), indices)
                 step += 1
                 if loss is not None:
                     losses.append(loss)
+                new_planned = planned
                 if clock is not None:  # keep the schedule ending where the time runs out
-                    planned = clock.update(step, time.perf_counter())
-                    if self.total_steps != start + planned:
-                        self.total_steps = start + planned
-                        bar.total = planned
-                        bar.refresh()
+                    new_planned = clock.update(step, time.perf_counter())
                 bar.update(1)
-                if step % log_interval == 0 or step == planned:
+                if group.is_main and (step % log_interval == 0 or step == new_planned):
                     record = self.log(losses, run.valid_windows, t0)
                     losses = []
                     bar.set_postfix(loss=f"{record['loss']:.4f}")
                     if writer is not None:
                         for k, v in record.items():
                             writer.add_scalar(f"train/{k}", v, self.num_steps)
-                if cb is not None and not cb.on_step():
+                stop = cb is not None and not cb.on_step()
+                if group.active:  # rank 0's clock and callbacks decide for every rank
+                    stop, new_planned = distributed.agree(stop, new_planned, agent.device)
+                if new_planned != planned:
+                    planned = new_planned
+                    self.total_steps = start + planned
+                    bar.total = planned
+                    bar.refresh()
+                if stop:
                     break
         finally:
             bar.close()
@@ -150,7 +178,7 @@ class Trainer:
                 writer.close()
         if cb is not None:
             cb.on_training_end()
-        if losses:
+        if losses and group.is_main:
             self.log(losses, run.valid_windows, t0)
 
     def _batch(self, policy, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
@@ -162,21 +190,33 @@ class Trainer:
         return policy.condition(obs), policy.action_normalizer.normalize(actions)
 
     def train_step(self, batch: dict, indices: np.ndarray | None = None) -> float | None:
-        agent, policy = self.agent, self.agent.policy
+        """One optimiser step; returns the batch's mean loss (the global batch's under
+        torchrun), or None when no datapoint counted (RS-IMLE rejected every pair)."""
+        agent, policy, group = self.agent, self.agent.policy, self.group
         policy.train()
         cond, actions = self._batch(policy, batch)
-        loss = agent._loss(policy, cond, actions, indices)
+        losses = agent._losses(policy, cond, actions, indices)
         self.num_steps += 1
-        if loss is None:  # nothing to learn from this batch (RS-IMLE rejected every pair)
+        count = 0 if losses is None else len(losses)
+        total = losses.sum() if count else None
+        if group.active:
+            kept, summed = distributed.global_count_and_sum(
+                count, float(total.detach()) if count else 0.0, agent.device)
+        else:
+            kept, summed = count, (float(total.detach()) if count else 0.0)
+        if kept == 0:
             self.scheduler.step()
             return None
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        if count:
+            (total / kept).backward()
+        if group.active:
+            distributed.all_reduce_gradients(list(policy.parameters()))
         nn.utils.clip_grad_norm_(policy.parameters(), agent.config.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
         agent.ema.update(policy)
-        return float(loss.detach())
+        return summed / kept
 
     @torch.no_grad()
     def validation_loss(self, windows, n_batches: int = 4) -> float:
@@ -191,9 +231,9 @@ class Trainer:
                 idx = rng.choice(len(windows), min(agent.config.batch_size, len(windows)),
                                  replace=False)
                 cond, actions = self._batch(policy, windows.batch(idx))
-                loss = agent._loss(policy, cond, actions)
-                if loss is not None:
-                    values.append(float(loss))
+                losses = agent._losses(policy, cond, actions)
+                if losses is not None and len(losses):
+                    values.append(float(losses.mean()))
         return float(np.mean(values)) if values else float("nan")
 
     def log(self, losses: list[float], valid_windows, t0: float) -> dict[str, float]:

@@ -33,18 +33,22 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18GN(nn.Module):
-    """Image (B, 3, H, W) in [0, 1] -> feature vector (B, 512)."""
+    """Image (B, 3, H, W) in [0, 1] -> feature vector (B, 8 * width).
 
-    out_dim = 512
+    ``width`` is the first stage's channels (64 in ResNet-18; the four stages have
+    width, 2, 4 and 8 times it). Half width costs about a quarter of the FLOPs.
+    """
 
-    def __init__(self, in_channels: int = 3) -> None:
+    def __init__(self, in_channels: int = 3, width: int = 64) -> None:
         super().__init__()
+        self.out_dim = 8 * width
         self.stem = nn.Sequential(
-            nn.Conv2d(in_channels, 64, 7, 2, 3, bias=False), _norm(64), nn.ReLU(),
+            nn.Conv2d(in_channels, width, 7, 2, 3, bias=False), _norm(width), nn.ReLU(),
             nn.MaxPool2d(3, 2, 1),
         )
-        layers, c_in = [], 64
-        for c_out, stride in ((64, 1), (128, 2), (256, 2), (512, 2)):
+        layers, c_in = [], width
+        for factor, stride in ((1, 1), (2, 2), (4, 2), (8, 2)):
+            c_out = factor * width
             layers += [BasicBlock(c_in, c_out, stride), BasicBlock(c_out, c_out, 1)]
             c_in = c_out
         self.layers = nn.Sequential(*layers)

@@ -9,11 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from imle_gym.demos import store
+from imle_gym.demos import rendering, store
 from imle_gym.demos.episode import Episode
 from imle_gym.errors import InvalidInput
-
-_RENDER_CACHE: dict[tuple, list[np.ndarray]] = {}
 
 
 class DemoDataset(Sequence):
@@ -120,24 +118,35 @@ class DemoDataset(Sequence):
         """Rebuild the env that recorded this file (``env_args``), with keyword overrides."""
         return env_from_meta(self.env_meta, **overrides)
 
-    def render_obs(self, obs_type: str = "pixels") -> DemoDataset:
-        """A copy whose episodes also hold observations of ``obs_type``, re-rendered from
-        ``states`` by the recording env. Results are cached per file and obs type."""
-        if any(e.states is None for e in self.episodes):
-            raise InvalidInput("re-rendering needs 'states' in every demo; this file has none")
-        env = self.make_env(obs_type=obs_type)
+    def render_obs(self, obs_type: str = "pixels", **env_kwargs) -> DemoDataset:
+        """A copy whose episodes also hold observations of ``obs_type``.
+
+        Keys the file already stores (``imle render-obs``) are used as they are; missing
+        ones are re-rendered from ``states`` by the recording env (made with ``obs_type``
+        and ``env_kwargs``, e.g. ``obs_size``) and kept in a bounded in-memory cache
+        (:mod:`imle_gym.demos.rendering`).
+        """
+        env = self.make_env(obs_type=obs_type, **env_kwargs)
         try:
+            space = env.observation_space
+            wanted = dict(space.spaces) if hasattr(space, "spaces") else {obs_type: space}
+            if all(k in ep.obs and ep.obs[k].shape[1:] == wanted[k].shape
+                   for ep in self.episodes for k in wanted):
+                return self
+            if any(e.states is None for e in self.episodes):
+                raise InvalidInput("re-rendering needs 'states' in every demo; this file has "
+                                   "none")
             episodes = []
             for ep in self.episodes:
-                key = (str(self.path), _mtime(self.path), ep.name, obs_type)
-                if key not in _RENDER_CACHE:
-                    _RENDER_CACHE[key] = _render_episode(env, ep)
-                rendered = _RENDER_CACHE[key]
-                obs = dict(ep.obs)
-                if isinstance(rendered, dict):
-                    obs.update(rendered)
-                else:
-                    obs[obs_type] = rendered
+                key = (str(self.path), _mtime(self.path), ep.name, obs_type,
+                       tuple(sorted(env_kwargs.items())))
+                rendered = rendering.CACHE.get(key)
+                if rendered is None:
+                    rendered = rendering.as_obs_dict(rendering.render_episode(env, ep.states),
+                                                     obs_type)
+                    rendering.CACHE.put(key, rendered)
+                obs = {**ep.obs, **{k: v for k, v in rendered.items()
+                                    if k not in ep.obs or v.ndim == 4}}
                 episodes.append(Episode(ep.actions, obs, ep.rewards, ep.dones, ep.states,
                                         ep.attrs, ep.name))
         finally:
@@ -205,16 +214,6 @@ def random_valid_indices(n: int, valid_fraction: float, seed: int = 0) -> list[i
 
 def _mtime(path: Path | None) -> float | None:
     return os.path.getmtime(path) if path is not None and Path(path).exists() else None
-
-
-def _render_episode(env, episode: Episode):
-    frames = []
-    for row in episode.states:
-        obs, _ = env.reset(options={"reset_to_state": row})
-        frames.append(obs)
-    if isinstance(frames[0], dict):
-        return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
-    return np.stack(frames)
 
 
 def load(path: str | os.PathLike, filter_key: str | None = None,

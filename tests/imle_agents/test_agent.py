@@ -189,6 +189,36 @@ def test_image_and_dict_policies_train_and_act(pusht_demos):
     assert agent.predict(env.reset(seed=0)[0])[0].shape == (2,)
 
 
+def test_the_half_width_bf16_image_encoder_trains_and_predicts_in_float32(pusht_demos):
+    pixels = pusht_demos.subset(1, seed=0).render_obs("pixels")
+    env = gym.make("imle/PushT-v0", obs_type="pixels")
+    paper = IMLEAgent("CnnPolicy", env, **{**TINY, "batch_size": 2})
+    small = IMLEAgent("CnnPolicy", env, seed=0, **{**TINY, "batch_size": 2, "image_width": 32,
+                                                    "image_bf16": True})
+    enc = lambda a: sum(p.numel() for p in a.policy.encoder.parameters())  # noqa: E731
+    assert enc(small) < 0.3 * enc(paper)
+    small.learn(pixels, n_steps=2)
+    assert np.isfinite(small.logs[-1]["loss"])
+    window = {"obs": torch.as_tensor(pixels[0].obs["pixels"][:2][None])}
+    cond = small.ema.averaged.condition(window)  # inference: float32, centre crop
+    assert cond.dtype == torch.float32
+    torch.testing.assert_close(cond, small.ema.averaged.condition(window), rtol=0, atol=0)
+
+
+def test_async_envs_give_the_same_per_seed_results_and_frames(pusht_agent):
+    from imle_agents.evaluation import evaluate
+
+    kwargs = {"max_episode_steps": 24}
+    runs = [evaluate(pusht_agent, "imle/PushT-v0", n_episodes=3, n_envs=2, env_kwargs=kwargs,
+                     deterministic=True, record_episodes=1, progress_bar=False,
+                     async_envs=mode) for mode in (False, True)]
+    sync, parallel = runs
+    np.testing.assert_array_equal(parallel.scores, sync.scores)
+    np.testing.assert_array_equal(parallel.lengths, sync.lengths)
+    assert len(parallel.frames) == len(sync.frames) == 1
+    np.testing.assert_array_equal(np.stack(parallel.frames[0]), np.stack(sync.frames[0]))
+
+
 def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent, tmp_path):
     from imle_agents.common.context import PolicyContext
 
@@ -207,6 +237,16 @@ def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent, tm
     torch.testing.assert_close(agent._plan(obs, [env])[0], candidates[0, 2])
     env.n_replans = 10  # a reset re-plan chooses at random (the first i.i.d. candidate)
     torch.testing.assert_close(agent._plan(obs, [env])[0], candidates[0, 0])
+    # The authors' reset: the candidate nearest a fresh N(0, I) draw (normalised units).
+    agent.config.reset_choice = "nearest_gaussian"
+    state = env.generator.get_state()
+    torch.randn((5, 16, 2), generator=env.generator)  # the latents _plan draws first
+    draw = torch.randn((16, 2), generator=env.generator)
+    env.generator.set_state(state)
+    nearest = int(torch.stack([torch.full((16, 2), v) - draw for v in levels])
+                  .flatten(1).norm(dim=1).argmin())
+    assert nearest == 1  # the level-0 chunk: a Gaussian draw lies nearest its mean
+    torch.testing.assert_close(agent._plan(obs, [env])[0], candidates[0, nearest])
 
 
 def test_periodic_evaluation_keeps_the_best_weights(pusht_demos, tmp_path):

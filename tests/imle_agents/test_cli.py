@@ -50,11 +50,11 @@ def test_help_names_every_command_and_every_bench_suite(capsys):
     commands = parser._subparsers._group_actions[0].choices
     description = parser.description
     for verb in ("train", "evaluate", "fine-tune", "export", "benchmark", "collect",
-                 "inspect", "replay", "import", "serve", "record"):
+                 "inspect", "replay", "import", "render", "serve", "record"):
         assert verb in description
     assert set(commands) == {"demo", "train", "eval", "export", "finetune", "bench", "collect",
                              "serve", "record", "info", "replay", "import-demos",
-                             "export-demos"}
+                             "export-demos", "render-obs"}
     help_text = "".join(commands["bench"].format_help().split())  # wrapped at hyphens
     for script in Path(bench.__path__[0]).glob("*.py"):
         if script.stem not in ("common", "__init__"):

@@ -112,6 +112,17 @@ def test_images_are_rendered_from_states(tmp_path):
     assert images.shape == (len(episode), 84, 84, 3) and images.dtype == np.uint8
     assert not np.array_equal(images[0], images[-1])  # the cube has been lifted
     assert json.loads(json.dumps(ds.env_kwargs)) == {"obs_type": "state"}
+    # observation_at (no reset per frame) sees what a reset to the same state sees.
+    env = imle_gym.make("imle/Lift-v0", obs_type="pixels_agent_pos")
+    env.reset(seed=1)
+    for t in (5, len(episode) - 1):
+        by_reset = env.reset(options={"reset_to_state": episode.states[t]})[0]
+        at = env.unwrapped.observation_at(episode.states[t])
+        for key in ("agentview_image", "robot0_eye_in_hand_image", "robot0_eef_pos"):
+            np.testing.assert_array_equal(at[key], by_reset[key])
+            np.testing.assert_array_equal(images[t] if key == "agentview_image" else at[key],
+                                          at[key])
+    env.close()
 
 
 def test_replay_loads_a_robomimic_demo_model_file(tmp_path):

@@ -75,6 +75,24 @@ def test_pixels_show_the_scene_headless():
     env.close()
 
 
+def test_an_angled_second_camera_sees_the_blocks_from_another_side():
+    env = imle_gym.make(ENV_ID, obs_type="pixels_agent_pos", cameras=("top", "angled"))
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"pixels", "pixels_angled", "agent_pos"}
+    assert env.observation_space["pixels_angled"].shape == (96, 96, 3)
+    top, angled = obs["pixels"].astype(int), obs["pixels_angled"].astype(int)
+    assert angled.std() > 5 and np.abs(top - angled).mean() > 10
+    # The red and the blue block are both in view of the angled camera.
+    red = (angled[..., 0] > 150) & (angled[..., 1] < 100) & (angled[..., 2] < 100)
+    blue = (angled[..., 2] > 150) & (angled[..., 0] < 100)
+    assert red.sum() > 3 and blue.sum() > 3
+    env.close()
+    with pytest.raises(ValueError, match="cameras"):
+        imle_gym.make(ENV_ID, obs_type="pixels_agent_pos", cameras=("side",))
+    with pytest.raises(ValueError, match="one image"):
+        imle_gym.make(ENV_ID, obs_type="pixels", cameras=("top", "angled"))
+
+
 def test_expert_solves_seeds_and_both_orders_occur():
     from imle_gym.experts.collect import run_episode
 

@@ -32,6 +32,9 @@
     <geom name="table" type="box" pos="0 0.3 -0.02" size="0.6 0.45 0.02" material="table"
           friction="0.5 0.005 0.0001"/>
     <camera name="top" pos="0 0.3 0.75" xyaxes="1 0 0 0 1 0" fovy="45"/>
+    <!-- Opposite the arm, 45 degrees down onto the blocks' area: it sees the blocks that the
+         arm hides from the top camera when the tip is over them. -->
+    <camera name="angled" pos="0 0.75 0.42" xyaxes="-1 0 0 0 -0.7071068 0.7071068" fovy="50"/>
     <site name="goal_0" type="cylinder" pos="-0.08 0.42 0.0005" size="0.05 0.0005"
           rgba="0.2 0.8 0.3 0.6"/>
     <site name="goal_1" type="cylinder" pos="0.08 0.42 0.0005" size="0.05 0.0005"

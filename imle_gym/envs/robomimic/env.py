@@ -225,6 +225,12 @@ class RobomimicEnv(gym.Env):
         self._refresh_controllers()
         return self._env._get_observations(force_update=True)
 
+    def observation_at(self, state: np.ndarray):
+        """The observation at a ``states`` row, without resetting the episode (what
+        re-rendering a demo file's images needs: a robosuite reset costs several times
+        the render). Call after a ``reset``."""
+        return self._observation(self._restore_state(state))
+
     def get_state(self) -> np.ndarray:
         """robomimic's flattened simulator state: time, qpos, qvel."""
         return np.asarray(self._env.sim.get_state().flatten(), dtype=np.float64)

@@ -19,6 +19,7 @@ ARM_JOINTS = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "w
 #: UR3 joint speed limits (rad/s): 180 deg/s for the big joints, 360 deg/s for the wrists.
 JOINT_SPEED = np.array([np.pi, np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi])
 CONTROL_HZ = 10
+CAMERAS = ("top", "angled")  # the MJCF's cameras an observation can use
 TIP_HEIGHT = 0.02  # pusher tip above the table: the blocks' mid-height
 WORKSPACE_LOW = np.array([-0.25, 0.08], dtype=np.float32)
 WORKSPACE_HIGH = np.array([0.25, 0.42], dtype=np.float32)
@@ -53,7 +54,9 @@ class UR3BlockPushEnv(gym.Env):
     ## Observation Space (``obs_type``)
     - ``"state"``: ``Box((6,), float32)``: tip x, y, block 0 x, y, block 1 x, y (metres).
     - ``"pixels"``: ``Box(0, 255, (96, 96, 3), uint8)`` from the top camera.
-    - ``"pixels_agent_pos"``: ``Dict(pixels=..., agent_pos=Box((2,)))``.
+    - ``"pixels_agent_pos"``: ``Dict(pixels=..., agent_pos=Box((2,)))``; with
+      ``cameras=("top", "angled")`` also ``pixels_angled`` from a camera opposite the arm
+      looking 45 degrees down, which sees blocks the arm hides from the top camera.
 
     ## Rewards
     +1 the first time each goal has a block within 0.05 m of its centre; 0 otherwise.
@@ -70,7 +73,8 @@ class UR3BlockPushEnv(gym.Env):
 
     ## Arguments
     ``obs_type`` (``"state"``), ``render_mode`` (``"rgb_array"``), ``render_size`` (256),
-    ``obs_size`` (96).
+    ``obs_size`` (96), ``cameras`` (``("top",)``; the first is ``pixels``, the others
+    ``pixels_<name>``, for ``pixels_agent_pos``).
 
     ## Version History
     - v0: first release.
@@ -79,10 +83,19 @@ class UR3BlockPushEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
 
     def __init__(self, obs_type: str = "state", render_mode: str | None = None,
-                 render_size: int = 256, obs_size: int = 96) -> None:
+                 render_size: int = 256, obs_size: int = 96,
+                 cameras: tuple[str, ...] | list[str] = ("top",)) -> None:
         if obs_type not in ("state", "pixels", "pixels_agent_pos"):
             raise InvalidInput(f"unknown obs_type {obs_type!r}; choose state, pixels or "
                                "pixels_agent_pos")
+        self.cameras = tuple(cameras)
+        unknown = [c for c in self.cameras if c not in CAMERAS]
+        if not self.cameras or unknown or len(set(self.cameras)) != len(self.cameras):
+            raise InvalidInput(f"cameras must be distinct names among {CAMERAS}, got "
+                               f"{list(self.cameras)}")
+        if obs_type == "pixels" and len(self.cameras) > 1:
+            raise InvalidInput("obs_type 'pixels' holds one image; use 'pixels_agent_pos' "
+                               "for several cameras")
         if render_mode not in (None, "rgb_array"):
             raise InvalidInput(f"unknown render_mode {render_mode!r}; choose 'rgb_array' or None")
         self.obs_type, self.render_mode = obs_type, render_mode
@@ -100,8 +113,9 @@ class UR3BlockPushEnv(gym.Env):
         state = spaces.Box(-1.0, 1.0, (6,), np.float32)
         self.observation_space = {
             "state": state, "pixels": pixels,
-            "pixels_agent_pos": spaces.Dict({"pixels": pixels, "agent_pos": spaces.Box(
-                -1.0, 1.0, (2,), np.float32)})}[obs_type]
+            "pixels_agent_pos": spaces.Dict({
+                **{self._image_key(c): pixels for c in self.cameras},
+                "agent_pos": spaces.Box(-1.0, 1.0, (2,), np.float32)})}[obs_type]
         self._renderers = Renderers(self.model, self)
         self._q_target = HOME_Q.copy()
         self.goals_reached = np.zeros(2, dtype=bool)
@@ -215,10 +229,13 @@ class UR3BlockPushEnv(gym.Env):
         state = self.expert_state()
         if self.obs_type == "state":
             return state
-        pixels = self._camera(self.obs_size)
         if self.obs_type == "pixels":
-            return pixels
-        return {"pixels": pixels, "agent_pos": state[:2]}
+            return self._camera(self.obs_size, self.cameras[0])
+        images = {self._image_key(c): self._camera(self.obs_size, c) for c in self.cameras}
+        return {**images, "agent_pos": state[:2]}
 
-    def _camera(self, size: int) -> np.ndarray:
-        return self._renderers.render(self.data, size, camera="top")
+    def _image_key(self, camera: str) -> str:
+        return "pixels" if camera == self.cameras[0] else f"pixels_{camera}"
+
+    def _camera(self, size: int, camera: str = "top") -> np.ndarray:
+        return self._renderers.render(self.data, size, camera=camera)

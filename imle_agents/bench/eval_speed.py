@@ -1,0 +1,75 @@
+"""Evaluation speed: envs stepped in this process or in worker processes.
+
+    imle bench eval-speed [--episodes 10] [--n-envs 10] [--steps 80]
+
+For Push-T and UR3 with ``pixels_agent_pos`` observations (rendering each step) and
+Push-T with state observations: the wall time of ``evaluate`` with Gymnasium's
+``SyncVectorEnv`` and with ``AsyncVectorEnv`` (``async_envs=True``), the same episodes
+and the same policy, an untrained IMLE agent with the CPU preset (speed does not depend
+on the weights), episodes cut at ``--steps`` steps. The ratio is measured in one run;
+the async time includes starting the workers (from a fresh server process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from imle_agents.bench.common import machine, markdown_table, write_results
+
+CASES = {"Push-T state": ("imle/PushT-v0", {"obs_type": "state"}),
+         "Push-T pixels_agent_pos": ("imle/PushT-v0", {"obs_type": "pixels_agent_pos"}),
+         "UR3 pixels_agent_pos": ("imle/UR3BlockPush-v0", {"obs_type": "pixels_agent_pos"})}
+
+
+def untrained_agent(env_id: str, env_kwargs: dict):
+    import imle_gym
+    from imle_agents import IMLEAgent
+    from imle_agents.common.observations import default_policy
+    from imle_agents.report import cpu_preset
+
+    env = imle_gym.make(env_id, **env_kwargs)
+    agent = IMLEAgent(default_policy(env.observation_space), env, seed=0, device="cpu",
+                      **cpu_preset(IMLEAgent))
+    agent.policy.fit_to_spaces(agent.obs_spaces, agent.action_space)
+    agent.ema.averaged.load_state_dict(agent.policy.state_dict())
+    env.close()
+    return agent
+
+
+def main() -> None:
+    from imle_agents.evaluation import evaluate
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--n-envs", type=int, default=10)
+    parser.add_argument("--steps", type=int, default=80, help="steps per episode")
+    parser.add_argument("--out", default="results/bench")
+    args = parser.parse_args()
+    data, rows = {"machine": machine(), "episodes": args.episodes, "n_envs": args.n_envs,
+                  "steps": args.steps, "cases": {}}, []
+    for name, (env_id, env_kwargs) in CASES.items():
+        agent = untrained_agent(env_id, env_kwargs)
+        kwargs = {**env_kwargs, "max_episode_steps": args.steps}
+        seconds = {}
+        for mode in (False, True):
+            start = time.perf_counter()
+            evaluate(agent, env_id, args.episodes, n_envs=args.n_envs, env_kwargs=kwargs,
+                     progress_bar=False, async_envs=mode)
+            seconds["async" if mode else "sync"] = time.perf_counter() - start
+        data["cases"][name] = seconds
+        steps = args.episodes * args.steps
+        rows.append([name, f"{steps / seconds['sync']:,.0f}", f"{steps / seconds['async']:,.0f}",
+                     f"{seconds['sync'] / seconds['async']:.2f}x"])
+        print(rows[-1], flush=True)
+    table = markdown_table(["env, observations", "sync env steps/s", "async env steps/s",
+                            "async speed-up"], rows)
+    table += (f"\n\n{args.episodes} episodes of {args.steps} steps, {args.n_envs} envs, "
+              f"untrained CPU-preset IMLE, {data['machine']['cpu']}, "
+              f"{data['machine']['torch_threads']} torch threads")
+    write_results(Path(args.out), "eval_speed", table, data)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,124 @@
+"""``imle train``: train an agent on a demo file, on one process or several.
+
+- ``--obs-type pixels_agent_pos`` trains on images: those the file stores
+  (``imle render-obs``), else rendered from its ``states`` in memory.
+- ``--nproc N`` relaunches the command under ``torchrun`` with N processes on this
+  machine, data-parallel (:mod:`imle_agents.common.distributed`); for several machines
+  run ``torchrun ... -m imle_agents.cli train ...`` yourself on each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+def add_parser(sub, parse_kwargs) -> None:
+    p = sub.add_parser("train", help="train an agent on a demo file")
+    p.add_argument("--env", default=None, help="env id (default: the one the demos name)")
+    p.add_argument("--demos", required=True)
+    p.add_argument("--agent", default="imle")
+    p.add_argument("--policy", default=None, help="MlpPolicy | CnnPolicy | MultiInputPolicy")
+    p.add_argument("--obs-type", default=None, help="train on these observations "
+                   "(pixels, pixels_agent_pos): stored ones (imle render-obs), else "
+                   "re-rendered from the file's states (default: the file's own)")
+    p.add_argument("--steps", type=int, default=None, help="gradient steps")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+    p.add_argument("--preset", choices=["cpu", "paper"], default="cpu",
+                   help="cpu: small UNet (64/128/256), half-width bf16 image encoder; "
+                   "paper: UNet 256/512/1024, ResNet-18-GN")
+    p.add_argument("--config", action="append", help="agent config key=value")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="folder for agent.zip and logs")
+    p.add_argument("--resume", default=None, help="checkpoint to continue training")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--log-interval", type=int, default=100)
+    p.add_argument("--nproc", type=int, default=1,
+                   help="training processes on this machine (torchrun; batch_size per process)")
+    p.add_argument("--device", default="auto", help="auto (CUDA if present), cpu, cuda, cuda:1")
+    p.add_argument("--verbose", type=int, default=0)
+    p.set_defaults(func=lambda args: cmd_train(args, parse_kwargs))
+
+
+def agent_class(name: str):
+    from imle_agents import AGENTS
+
+    if name not in AGENTS:
+        raise SystemExit(f"unknown agent {name!r}; choose one of {sorted(AGENTS)}")
+    return AGENTS[name]
+
+
+def torchrun_command(argv: list[str], nproc: int) -> list[str]:
+    """The command that runs ``imle <argv>`` (without ``--nproc``) under torchrun."""
+    rest, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--nproc":
+            skip = True
+        elif not arg.startswith("--nproc="):
+            rest.append(arg)
+    return [sys.executable, "-m", "torch.distributed.run", "--standalone",
+            f"--nproc_per_node={nproc}", "-m", "imle_agents.cli", *rest]
+
+
+def pixel_demos(ds, path, obs_type: str):
+    """(demos with ``obs_type`` observations, the env kwargs to train with): the images
+    the file stores, at the size they were stored at, else rendered in memory."""
+    from imle_gym.demos.rendering import rendered_kwargs
+
+    extra = rendered_kwargs(path, obs_type)
+    if extra is None:
+        extra = {}
+        print(f"rendering {obs_type} from the file's states in memory (store them once "
+              f"with: imle render-obs {path} --obs-type {obs_type})")
+    return ds.render_obs(obs_type, **extra), {**ds.env_kwargs, "obs_type": obs_type, **extra}
+
+
+def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
+    from imle_agents.common.distributed import is_main_process, launched_by_torchrun
+
+    if args.nproc < 1:
+        raise SystemExit(f"--nproc must be at least 1, got {args.nproc}")
+    if args.nproc > 1 and not launched_by_torchrun():
+        raise SystemExit(subprocess.call(torchrun_command(args.argv, args.nproc)))
+
+    import imle_gym
+    from imle_agents.common.observations import default_policy
+    from imle_agents.report import cpu_preset, plot_training
+    from imle_gym import demos as demo_store
+
+    cls = agent_class(args.agent)
+    ds = demo_store.load(args.demos)
+    env_id = args.env or ds.env_id
+    if env_id is None:
+        raise SystemExit("the demo file names no env: pass --env")
+    env_kwargs = ds.env_kwargs
+    if args.obs_type and args.obs_type != env_kwargs.get("obs_type"):
+        ds, env_kwargs = pixel_demos(ds, args.demos, args.obs_type)
+    out = Path(args.out)
+    checkpoint = out / "agent.zip"
+    if checkpoint.exists() and not args.overwrite and not args.resume:
+        raise SystemExit(f"{checkpoint} exists; pass --overwrite, or --resume to continue it")
+    if args.resume:
+        agent = cls.load(args.resume, device=args.device)
+    else:
+        preset = cpu_preset(cls) if args.preset == "cpu" else {}
+        config = {**preset, **parse_kwargs(args.config)}
+        env = imle_gym.make(env_id, **env_kwargs)
+        policy = args.policy or default_policy(env.observation_space)
+        agent = cls(policy, env, seed=args.seed, device=args.device, verbose=args.verbose,
+                    **config)
+    agent.learn(ds, n_steps=args.steps, n_epochs=args.epochs, max_minutes=args.minutes,
+                progress_bar=True, log_interval=args.log_interval)
+    if not is_main_process():  # every rank holds the same weights; rank 0 writes
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    agent.save(checkpoint)
+    (out / "train_log.json").write_text(json.dumps(agent.logs, indent=2))
+    plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
+    print(f"{agent.num_steps} steps; checkpoint {checkpoint}")
