@@ -159,9 +159,11 @@ def evaluate(
 
 
 def _frames(envs, indices: list[int]) -> dict[int, np.ndarray]:
-    """Rendered frames of the envs at ``indices`` (through the vector env, so that worker
-    processes render their own)."""
+    """Rendered frames of the envs at ``indices`` (worker processes render their own,
+    through the vector env's ``call``)."""
     if not indices:
         return {}
+    if isinstance(envs, gym.vector.SyncVectorEnv):  # in process: render only those
+        return {i: envs.envs[i].render() for i in indices}
     frames = envs.call("render")
     return {i: frames[i] for i in indices}

@@ -26,14 +26,12 @@ CASES = {"Push-T state": ("imle/PushT-v0", {"obs_type": "state"}),
 def untrained_agent(env_id: str, env_kwargs: dict):
     import imle_gym
     from imle_agents import IMLEAgent
-    from imle_agents.common.observations import default_policy
+    from imle_agents.bench.speed import untrained
     from imle_agents.report import cpu_preset
 
     env = imle_gym.make(env_id, **env_kwargs)
-    agent = IMLEAgent(default_policy(env.observation_space), env, seed=0, device="cpu",
-                      **cpu_preset(IMLEAgent))
-    agent.policy.fit_to_spaces(agent.obs_spaces, agent.action_space)
-    agent.ema.averaged.load_state_dict(agent.policy.state_dict())
+    agent = untrained(IMLEAgent, env.observation_space, cpu_preset(IMLEAgent),
+                      action_space=env.action_space)
     env.close()
     return agent
 

@@ -45,12 +45,12 @@ OBSERVATIONS = {
 }
 
 
-def untrained(cls, obs_space, config, device: str = "cpu"):
+def untrained(cls, obs_space, config, device: str = "cpu", action_space=ACTIONS):
     """An agent whose normalisers span the spaces: speed does not depend on the weights."""
-    agent = cls(default_policy(obs_space), observation_space=obs_space, action_space=ACTIONS,
-                device=device, **config)
+    agent = cls(default_policy(obs_space), observation_space=obs_space,
+                action_space=action_space, device=device, **config)
     for policy in (agent.policy, agent.ema.averaged):
-        policy.fit_to_spaces(agent.obs_spaces, ACTIONS)
+        policy.fit_to_spaces(agent.obs_spaces, action_space)
     return agent
 
 

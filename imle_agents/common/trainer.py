@@ -199,11 +199,9 @@ class Trainer:
         self.num_steps += 1
         count = 0 if losses is None else len(losses)
         total = losses.sum() if count else None
+        kept, summed = count, (float(total.detach()) if count else 0.0)
         if group.active:
-            kept, summed = distributed.global_count_and_sum(
-                count, float(total.detach()) if count else 0.0, agent.device)
-        else:
-            kept, summed = count, (float(total.detach()) if count else 0.0)
+            kept, summed = distributed.global_count_and_sum(kept, summed, agent.device)
         if kept == 0:
             self.scheduler.step()
             return None
