@@ -2,21 +2,23 @@
 behaviour cloning, in env steps (primitive steps of the env, never SB3 timesteps).
 
     imle bench finetune-pusht [--seeds 0] [--env-steps 200000] [--residual-env-steps N]
+    imle bench finetune-pusht --methods codebook --seeds 0,1,2   # DQN over 32 latents
     imle bench finetune-pusht --diffusion        # also: the same on DiffusionAgent (DDIM)
 
 Protocol (docs/finetune.md): BC with IMLE from 20 of the shipped demos for 3,000
 gradient steps (score s0, UNet 32/64/128); BC from all 200 demos for the same steps (the
 second bar to clear); then, per RL seed, SAC over the latent (bound 1.5, progress
 reward, discount 0.97 per chunk, 2 updates per chunk, 2,000 chunks of base-policy warm
-start) and SAC over a residual (10% of the half-range). Scores on the 50 test seeds
+start), DQN over a codebook of 32 prior latents (the same reward, discount, warm start
+and updates) and SAC over a residual (10% of the half-range). Scores on the 50 test seeds
 from 100000. Every stage writes its result and is skipped when that result exists, so
 the suite resumes where it stopped (``--out``).
 
 ``--diffusion`` adds what the one-step generator buys: BC with ``DiffusionAgent`` (DDPM,
 100 training steps; the same UNet, demos and gradient steps), scored with DDPM-100 and
-with the deterministic DDIM-10 chain that latent steering drives, then latent steering
-with SAC on it for the same env-step budget (RL seed 0): wall clock and score beside
-IMLE's.
+with the deterministic DDIM-10 chain that latent steering drives, then each latent
+method of ``--methods`` on it for the same env-step budget (RL seed 0): wall clock and
+score beside IMLE's.
 """
 
 from __future__ import annotations
@@ -74,11 +76,13 @@ def rl(out: Path, method: str, seed: int, env_steps: int, eval_freq: int,
     if done.exists():
         return json.loads(done.read_text())
     start = time.perf_counter()
-    log = finetune(out / checkpoint, folder, method=method, env_steps=env_steps,
+    algo = "dqn" if method == "codebook" else "sac"
+    log = finetune(out / checkpoint, folder, method=method, algo=algo, env_steps=env_steps,
                    eval_freq=eval_freq, seed=seed, resume=(folder / "curve.json").exists())
     minutes = (time.perf_counter() - start) / 60
     best = max(log["points"], key=lambda p: p["score"])
-    data = {"method": method, "seed": seed, "env_steps": env_steps, "minutes": minutes,
+    data = {"method": method, "algo": algo, "seed": seed, "env_steps": env_steps,
+            "minutes": minutes,
             "env_steps_per_s": env_steps / max(1e-9, minutes * 60), "bc": log["bc_score"],
             "final": log["points"][-1]["score"], "best": best["score"],
             "best_at": best["env_steps"], "curve": log["points"]}
@@ -92,6 +96,8 @@ def main() -> None:
     parser.add_argument("--bc-steps", type=int, default=3000)
     parser.add_argument("--env-steps", type=int, default=200_000)
     parser.add_argument("--residual-env-steps", type=int, default=50_000)
+    parser.add_argument("--methods", default="latent,residual",
+                        help="comma-separated, of latent, codebook, residual")
     parser.add_argument("--eval-freq", type=int, default=20_000)
     parser.add_argument("--out", default="results/finetune_pusht")
     parser.add_argument("--diffusion", action="store_true",
@@ -99,12 +105,13 @@ def main() -> None:
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    bc20, bc200 = bc(out, 20, args.bc_steps), bc(out, 200, args.bc_steps)
+    bc20 = bc(out, 20, args.bc_steps)
     runs = []
     for seed in (int(s) for s in args.seeds.split(",")):
-        runs.append(rl(out, "latent", seed, args.env_steps, args.eval_freq))
-        runs.append(rl(out, "residual", seed, args.residual_env_steps,
-                       min(args.eval_freq, args.residual_env_steps)))
+        for method in args.methods.split(","):
+            steps = args.residual_env_steps if method == "residual" else args.env_steps
+            runs.append(rl(out, method, seed, steps, min(args.eval_freq, steps)))
+    bc200 = bc(out, 200, args.bc_steps)  # the second bar to clear, after the RL runs
     rows = [["BC, 20 demos (s0)", f"{args.bc_steps:,} grad steps", "-",
              f"{bc20['score']:.3f}", f"{bc20['success_rate']:.0%}", "-"],
             ["BC, 200 demos", f"{args.bc_steps:,} grad steps", "-", f"{bc200['score']:.3f}",
@@ -114,12 +121,14 @@ def main() -> None:
         rows.append(["BC, Diffusion, 20 demos", f"{args.bc_steps:,} grad steps", "-",
                      f"{bcd['score']:.3f} (DDIM-10: {bcd['score_ddim10']:.3f})",
                      f"{bcd['success_rate']:.0%}", "-"])
-        runs.append(rl(out, "latent", 0, args.env_steps, args.eval_freq,
-                       checkpoint="bc_diffusion_20.zip", tag="_diffusion"))
-        runs[-1]["method"] = "latent (Diffusion, DDIM-10)"
+        for method in (m for m in args.methods.split(",") if m != "residual"):
+            runs.append(rl(out, method, 0, args.env_steps, args.eval_freq,
+                           checkpoint="bc_diffusion_20.zip", tag="_diffusion"))
+            runs[-1]["method"] = f"{method} (Diffusion, DDIM-10)"
     for r in runs:
         last = r["curve"][-1]
-        rows.append([f"{r['method']} SAC, seed {r['seed']}", f"{r['env_steps']:,} env steps",
+        rows.append([f"{r['method']} {r.get('algo', 'sac').upper()}, seed {r['seed']}",
+                     f"{r['env_steps']:,} env steps",
                      f"{r['best']:.3f} at {r['best_at']:,}", f"{r['final']:.3f}",
                      f"{last['success_rate']:.0%}", f"{r['env_steps_per_s']:.0f}"])
     table = markdown_table(["run", "budget", "best score (env steps)", "final score",

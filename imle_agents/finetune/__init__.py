@@ -2,14 +2,17 @@
 
 - :class:`LatentSteeringEnv`: the frozen policy's latent is the RL action (DSRL's idea;
   one step is one chunk);
-- :class:`ResidualEnv`: a bounded residual on each of the agent's actions;
+- :class:`CodebookSteeringEnv`: the RL action picks one of a fixed set of prior
+  latents (discrete; DQN or PPO), so the generator never leaves its training support;
+- :class:`ResidualEnv`: a bounded residual on each of the agent's actions, decided per
+  step; :class:`ChunkResidualEnv`: the same on a whole chunk, decided once per chunk;
 - :class:`SteeredAgent`: the agent and the SB3 model behind the agent API;
 - :func:`finetune`: a resumable run with evaluation, checkpoints and a curve
   (``imle finetune``). docs/finetune.md has a worked example and the measured figures.
 """
 
-from imle_agents.finetune.latent import LatentSteeringEnv
-from imle_agents.finetune.residual import ResidualEnv
+from imle_agents.finetune.latent import CodebookSteeringEnv, LatentSteeringEnv
+from imle_agents.finetune.residual import ChunkResidualEnv, ResidualEnv
 from imle_agents.finetune.steered import SteeredAgent
 
 
@@ -20,4 +23,5 @@ def finetune(*args, **kwargs):
     return run(*args, **kwargs)
 
 
-__all__ = ["LatentSteeringEnv", "ResidualEnv", "SteeredAgent", "finetune"]
+__all__ = ["ChunkResidualEnv", "CodebookSteeringEnv", "LatentSteeringEnv", "ResidualEnv",
+           "SteeredAgent", "finetune"]

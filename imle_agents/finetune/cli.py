@@ -7,10 +7,16 @@ import argparse
 
 def add_parser(sub) -> None:
     p = sub.add_parser("finetune", help="RL fine-tuning of a checkpoint through "
-                       "Stable-Baselines3 (latent steering or a residual)")
+                       "Stable-Baselines3 (latent steering, a latent codebook or a "
+                       "residual)")
     p.add_argument("checkpoint")
-    p.add_argument("--method", choices=["latent", "residual"], default="latent")
-    p.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")
+    p.add_argument("--method", choices=["latent", "codebook", "residual", "chunk-residual"],
+                   default="latent",
+                   help="latent: SAC/TD3/PPO choose each chunk's latent; codebook: DQN/PPO "
+                   "choose one of --n-latents fixed prior latents; residual: a correction "
+                   "on each action; chunk-residual: one on each chunk")
+    p.add_argument("--algo", choices=["sac", "td3", "ppo", "dqn"], default=None,
+                   help="default: dqn for --method codebook, else sac")
     p.add_argument("--env-steps", type=int, default=200_000,
                    help="budget in primitive env steps (a latent step is T_a of them)")
     p.add_argument("--out", required=True, help="folder for best.zip, last.zip, the curve")
@@ -19,13 +25,21 @@ def add_parser(sub) -> None:
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--latent-bound", type=float, default=1.5)
-    p.add_argument("--reward", choices=["progress", "sum"], default="progress")
+    p.add_argument("--reward", choices=["progress", "delta", "sum"], default="progress",
+                   help="progress: gain in the episode's best reward; delta: change of the "
+                   "reward over the chunk (both x10); sum: the chunk's summed rewards")
     p.add_argument("--gamma", type=float, default=None,
                    help="discount per wrapper step (default 0.97 latent, 0.99 residual)")
     p.add_argument("--gradient-steps", type=int, default=2, help="SAC/TD3 updates per step")
     p.add_argument("--warm-start", type=int, default=2_000,
                    help="wrapper steps of base-policy rollouts put in the replay buffer first")
     p.add_argument("--scale", type=float, default=0.1, help="residual bound (x half-range)")
+    p.add_argument("--n-latents", type=int, default=32, help="codebook size")
+    p.add_argument("--n-step", type=int, default=1,
+                   help="n-step returns of the off-policy critic (in wrapper steps)")
+    p.add_argument("--codebook-seed", type=int, default=0)
+    p.add_argument("--eval-stochastic", action="store_true",
+                   help="score with the RL policy's sampling, not its deterministic action")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.set_defaults(func=run)
 
@@ -33,12 +47,16 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> None:
     from imle_agents.finetune.train import finetune
 
-    log = finetune(args.checkpoint, args.out, method=args.method, algo=args.algo,
+    algo = args.algo or ("dqn" if args.method == "codebook" else "sac")
+    log = finetune(args.checkpoint, args.out, method=args.method, algo=algo,
                    env_steps=args.env_steps, n_envs=args.n_envs, eval_freq=args.eval_freq,
                    eval_episodes=args.eval_episodes, seed=args.seed,
                    latent_bound=args.latent_bound, reward=args.reward, gamma=args.gamma,
                    gradient_steps=args.gradient_steps, warm_start_steps=args.warm_start,
-                   scale=args.scale, resume=args.resume)
+                   scale=args.scale, n_latents=args.n_latents,
+                   codebook_seed=args.codebook_seed, n_step=args.n_step,
+                   eval_deterministic=not args.eval_stochastic,
+                   resume=args.resume)
     best = max(log["points"], key=lambda p: p["score"])
     print(f"behaviour cloning {log['bc_score']:.3f}; best {best['score']:.3f} after "
           f"{best['env_steps']:,} env steps; {args.out}/best.zip, curve.png")

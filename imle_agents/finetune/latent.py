@@ -21,7 +21,14 @@ from imle_agents.common.observations import internal_spaces
 from imle_agents.common.policy import BOX_KEY, ChunkPolicy
 from imle_gym.errors import InvalidInput
 
-REWARDS = ("sum", "progress")
+REWARDS = ("sum", "progress", "delta")
+
+
+def latent_codebook(n_latents: int, size: int, seed: int = 0) -> np.ndarray:
+    """``n_latents`` fixed draws from the generator's prior N(0, I), (n_latents, size)."""
+    if n_latents < 2:
+        raise InvalidInput(f"a codebook needs at least 2 latents, got {n_latents}")
+    return np.random.default_rng(seed).standard_normal((n_latents, size)).astype(np.float32)
 
 
 def frozen_policy(agent, ddim_steps: int = 10) -> ChunkPolicy:
@@ -112,6 +119,45 @@ class ChunkRunner:
         return np.clip(chunk[first:first + self.t_a], self.low, self.high)
 
 
+class ChunkReward:
+    """The reward of one macro-step from its executed steps' rewards (see
+    :class:`LatentSteeringEnv`'s ``reward``); call :meth:`reset` at each episode start."""
+
+    def __init__(self, kind: str, scale: float = 10.0) -> None:
+        if kind not in REWARDS:
+            raise InvalidInput(f"reward must be one of {REWARDS}, got {kind!r}")
+        self.kind, self.scale = kind, scale
+        self.reset()
+
+    def reset(self) -> None:
+        self.best = self.last = 0.0
+
+    def __call__(self, rewards: list[float]) -> float:
+        best = max(self.best, *rewards)
+        if self.kind == "sum":
+            reward = float(sum(rewards))
+        elif self.kind == "progress":
+            reward = self.scale * (best - self.best)
+        else:
+            reward = self.scale * (rewards[-1] - self.last)
+        self.best, self.last = best, rewards[-1]
+        return reward
+
+
+def execute_chunk(env: gym.Env, runner: ChunkRunner, actions: np.ndarray):
+    """Step ``env`` through ``actions`` (pushing each observation into ``runner``),
+    stopping at a termination or truncation: ``(rewards, terminated, truncated, info)``."""
+    rewards, terminated, truncated, info = [], False, False, {}
+    for action in actions:
+        obs, reward, terminated, truncated, info = env.step(action)
+        runner.push(obs)
+        rewards.append(float(reward))
+        if terminated or truncated:
+            break
+    return rewards, terminated, truncated, {**info, "step_rewards": rewards,
+                                            "env_steps": len(rewards)}
+
+
 class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """``env`` driven by ``agent``'s frozen policy; the action is the policy's latent.
 
@@ -120,7 +166,11 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param latent_bound: the action space is ``Box(-b, b, (T_p * A,))`` (DSRL: 1.5).
     :param reward: ``"sum"``: the chunk's summed step rewards; ``"progress"``:
         ``progress_scale`` times the gain in the episode's best step reward, so an
-        episode's return is its score (the maximum reward) times the scale.
+        episode's return is its score (the maximum reward) times the scale;
+        ``"delta"``: ``progress_scale`` times the change of the step reward over the
+        chunk (its last step's reward minus the one before the chunk), which telescopes
+        to the episode's final reward and, unlike "progress", depends on the state
+        alone (the best reward so far is not in the observation).
     :param ddim_steps: denoising steps when ``agent`` is a DDPM Diffusion agent.
 
     ``info["step_rewards"]`` holds the executed steps' rewards and ``info["env_steps"]``
@@ -134,22 +184,19 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
                                                  ddim_steps=ddim_steps)
         gym.Wrapper.__init__(self, env)
         check_spaces(env, agent)
-        if reward not in REWARDS:
-            raise InvalidInput(f"reward must be one of {REWARDS}, got {reward!r}")
+        self.reward = ChunkReward(reward, progress_scale)
         if not latent_bound > 0:
             raise InvalidInput(f"latent_bound must be positive, got {latent_bound}")
         self.runner = ChunkRunner(agent, ddim_steps)
-        self.latent_bound, self.reward_kind, self.progress_scale = (latent_bound, reward,
-                                                                    progress_scale)
+        self.latent_bound = latent_bound
         size = int(np.prod(self.runner.chunk_shape))
         self.action_space = spaces.Box(-latent_bound, latent_bound, (size,), np.float32)
         self.observation_space = self.runner.observation_space
-        self._best = 0.0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.runner.start(obs)
-        self._best = 0.0
+        self.reward.reset()
         return self.runner.observation(), info
 
     def step(self, z):
@@ -157,18 +204,45 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if z.shape != self.action_space.shape:
             raise InvalidInput(f"latent has shape {z.shape}; this wrapper takes "
                                f"{self.action_space.shape} (T_p * action_dim values)")
-        z = np.clip(z, -self.latent_bound, self.latent_bound)
-        rewards, terminated, truncated, info = [], False, False, {}
-        for action in self.runner.actions(z):
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            self.runner.push(obs)
-            rewards.append(float(reward))
-            if terminated or truncated:
-                break
-        if self.reward_kind == "sum":
-            reward = float(sum(rewards))
-        else:
-            best = max(self._best, *rewards)
-            reward, self._best = self.progress_scale * (best - self._best), best
-        info = {**info, "step_rewards": rewards, "env_steps": len(rewards)}
-        return self.runner.observation(), reward, terminated, truncated, info
+        return self.step_latent(np.clip(z, -self.latent_bound, self.latent_bound))
+
+    def step_latent(self, z: np.ndarray):
+        """A step with the latent ``z`` as it is (no bound, no shape check): the first
+        ``T_a`` actions of its chunk."""
+        rewards, terminated, truncated, info = execute_chunk(self.env, self.runner,
+                                                             self.runner.actions(z))
+        return (self.runner.observation(), self.reward(rewards), terminated, truncated,
+                info)
+
+
+class CodebookSteeringEnv(LatentSteeringEnv):
+    """Latent steering over a discrete codebook: the action ``k`` picks the fixed latent
+    ``codebook[k]``, one of ``n_latents`` draws from the generator's prior N(0, I).
+
+    Every chunk the RL policy can choose is one the frozen generator makes for an
+    in-distribution latent, so steering cannot push it off its training support (where
+    the continuous latent of SAC drifts to the bound); a uniform choice is behaviour
+    cloning itself. The action set depends on the observation, ``G(obs, z_k)``, which
+    is what AQuaDem (Dadashi et al., 2022) builds from demonstrations and IMLE's
+    mode-keeping generator gives for free. Discrete actions: SB3's DQN or PPO.
+    Staying in distribution is not enough by itself: on Can, greedy choice by an early
+    Q-function lowered success from 84% to 46% (docs/finetune.md).
+    """
+
+    def __init__(self, env: gym.Env, agent, n_latents: int = 32, codebook_seed: int = 0,
+                 reward: str = "sum", progress_scale: float = 10.0,
+                 ddim_steps: int = 10) -> None:
+        gym.utils.RecordConstructorArgs.__init__(  # first: the parent's record is not this
+            self, agent=agent, n_latents=n_latents, codebook_seed=codebook_seed,
+            reward=reward, progress_scale=progress_scale, ddim_steps=ddim_steps)
+        super().__init__(env, agent, latent_bound=np.inf, reward=reward,
+                         progress_scale=progress_scale, ddim_steps=ddim_steps)
+        self.codebook = latent_codebook(n_latents, int(np.prod(self.runner.chunk_shape)),
+                                        codebook_seed)
+        self.action_space = spaces.Discrete(n_latents)
+
+    def step(self, k):
+        k = int(np.asarray(k).reshape(-1)[0]) if np.ndim(k) else int(k)
+        if not 0 <= k < len(self.codebook):
+            raise InvalidInput(f"codebook index {k} is outside 0..{len(self.codebook) - 1}")
+        return self.step_latent(self.codebook[k])

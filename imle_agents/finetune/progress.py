@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
@@ -15,21 +16,28 @@ class EvalEveryEnvSteps(BaseCallback):
 
     def __init__(self, agent, method: str, out: Path, log: dict, eval_freq: int,
                  eval_episodes: int, start_steps: int, target_steps: int, wrapper_kwargs: dict,
-                 progress_bar: bool) -> None:
+                 progress_bar: bool, deterministic: bool = True) -> None:
         super().__init__()
         self.agent, self.method, self.out, self.log = agent, method, out, log
         self.eval_freq, self.eval_episodes = eval_freq, eval_episodes
         self.env_steps, self.target = start_steps, target_steps
         self.next_eval = (start_steps // eval_freq + 1) * eval_freq if eval_freq else None
-        self.wrapper_kwargs = wrapper_kwargs
+        self.wrapper_kwargs, self.deterministic = wrapper_kwargs, deterministic
         self.bar = tqdm(total=target_steps, initial=start_steps, unit="env step",
                         desc=f"finetune ({method})", disable=not progress_bar)
 
     def steered(self):
         from imle_agents.finetune.steered import SteeredAgent
 
-        return SteeredAgent(self.agent, self.model, self.method,
-                            self.wrapper_kwargs["latent_bound"], self.wrapper_kwargs["scale"])
+        kw = self.wrapper_kwargs
+        codebook = None
+        if self.method == "codebook":
+            from imle_agents.finetune.latent import latent_codebook
+
+            size = int(np.prod(self.agent.ema.averaged.chunk_shape))
+            codebook = latent_codebook(kw["n_latents"], size, kw["codebook_seed"])
+        return SteeredAgent(self.agent, self.model, self.method, kw["latent_bound"],
+                            kw["scale"], codebook=codebook)
 
     def _on_step(self) -> bool:
         steps = sum(int(i.get("env_steps", 1)) for i in self.locals["infos"])
@@ -44,7 +52,7 @@ class EvalEveryEnvSteps(BaseCallback):
         from imle_agents.evaluation import evaluate
 
         steered = self.steered()
-        result = evaluate(steered, n_episodes=self.eval_episodes, deterministic=True,
+        result = evaluate(steered, n_episodes=self.eval_episodes, deterministic=self.deterministic,
                           progress_bar=False)
         points = self.log["points"]
         best = max((p["score"] for p in points), default=-1.0)

@@ -1,10 +1,15 @@
 """Residual RL (the Policy Decorator / ResiP idea): the trained agent acts, and an RL
-policy adds a small, bounded correction to each of its actions.
+policy adds a small, bounded correction to its actions.
 
-One wrapper step is one env step. The RL action is in [-1, 1] per dimension and moves
-the base action by at most ``scale`` times the action space's half-range; the RL
-observation is the env's observation (normalised by the agent's statistics) with the
-base action (normalised) beside it.
+- :class:`ResidualEnv`: one wrapper step is one env step; the base action comes from
+  the agent's ``predict`` (its own chunking and re-planning).
+- :class:`ChunkResidualEnv`: one wrapper step is one chunk of ``T_a`` env steps, as in
+  latent steering; the RL policy sees the base chunk (the generator's output for the
+  zero latent) and corrects all of it at once, so it decides ``T_a`` times less often.
+
+The RL action is in [-1, 1] per dimension and moves a base action by at most ``scale``
+times the action space's half-range; the RL observation holds the base action(s),
+normalised to [-1, 1], beside what the agent observes (normalised by its statistics).
 """
 
 from __future__ import annotations
@@ -14,8 +19,32 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from imle_agents.finetune.latent import check_spaces, frozen_policy
+from imle_agents.finetune.latent import (
+    ChunkReward,
+    ChunkRunner,
+    check_spaces,
+    execute_chunk,
+    frozen_policy,
+)
 from imle_gym.errors import InvalidInput
+
+
+def half_range(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(high - low), (high - low) / 2, 1.0)
+
+
+def corrected(base: np.ndarray, residual: np.ndarray, scale: float, low: np.ndarray,
+              high: np.ndarray) -> np.ndarray:
+    """``base`` (an action or a chunk of them) moved by at most ``scale`` x the
+    half-range per dimension, kept in [low, high]."""
+    step = scale * np.clip(residual, -1, 1) * half_range(low, high)
+    return np.clip(base + step, low, high).astype(np.float32)
+
+
+def normalised_actions(actions: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Actions mapped to [-1, 1] by the action space's bounds (the RL observation's view)."""
+    centre = np.where(np.isfinite(high + low), (high + low) / 2, 0.0)
+    return ((actions - centre) / half_range(low, high)).astype(np.float32)
 
 
 class BaseActor:
@@ -26,7 +55,6 @@ class BaseActor:
         self.agent = agent
         self.state = agent.new_context(1, deterministic=True)  # never the agent's own
         self.low, self.high = agent.action_space.low, agent.action_space.high
-        self.half = np.where(np.isfinite(self.high - self.low), (self.high - self.low) / 2, 1.0)
         policy = agent.ema.averaged
         self.vector_keys = policy.vector_keys
         self.norms = {k: policy.obs_normalizers[k] for k in policy.vector_keys}
@@ -39,13 +67,11 @@ class BaseActor:
 
     def corrected(self, base: np.ndarray, residual: np.ndarray, scale: float) -> np.ndarray:
         """The executed action: ``base`` moved by at most ``scale`` x the half-range."""
-        step = scale * np.clip(residual, -1, 1) * self.half
-        return np.clip(base + step, self.low, self.high).astype(np.float32)
+        return corrected(base, residual, scale, self.low, self.high)
 
     @torch.no_grad()
     def observation(self, obs, base: np.ndarray):
-        centre = (self.low + self.high) / 2
-        base_n = ((base - centre) / self.half).astype(np.float32)
+        base_n = normalised_actions(base, self.low, self.high)
         if not self.is_dict:
             x = self.norms["obs"].normalize(torch.as_tensor(np.asarray(obs)).float()).numpy()
             return np.concatenate([x.astype(np.float32), base_n])
@@ -98,3 +124,70 @@ class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._base = self.base.act(obs, episode_start=False)
         info = {**info, "executed_action": action}
         return self.base.observation(obs, self._base), reward, terminated, truncated, info
+
+
+class ChunkResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """``env`` where ``agent``'s chunk for the zero latent is executed with a bounded
+    residual on each of its ``T_a`` actions; one wrapper step is one chunk.
+
+    :param scale: the largest correction, as a fraction of the action half-range.
+    :param reward: as :class:`~imle_agents.finetune.LatentSteeringEnv`'s.
+
+    The RL observation: the normalised observation window (key ``vector`` beside the
+    stacked images when there are images) and ``base_chunk``, the ``T_a`` base actions
+    in [-1, 1], flattened (for a Box observation, concatenated after the window).
+    ``info["executed_actions"]`` holds the corrected actions that were executed.
+    """
+
+    def __init__(self, env: gym.Env, agent, scale: float = 0.1, reward: str = "sum",
+                 progress_scale: float = 10.0, ddim_steps: int = 10) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, agent=agent, scale=scale,
+                                                 reward=reward, progress_scale=progress_scale,
+                                                 ddim_steps=ddim_steps)
+        gym.Wrapper.__init__(self, env)
+        check_spaces(env, agent)
+        if not 0 < scale <= 1:
+            raise InvalidInput(f"scale must be in (0, 1], got {scale}")
+        self.runner = ChunkRunner(agent, ddim_steps)
+        self.reward, self.scale = ChunkReward(reward, progress_scale), scale
+        self.low, self.high = agent.action_space.low, agent.action_space.high
+        size = self.runner.t_a * int(agent.action_space.shape[0])
+        self.action_space = spaces.Box(-1.0, 1.0, (size,), np.float32)
+        self.observation_space = chunk_residual_space(self.runner.observation_space, size)
+        self._base = None
+
+    def base_observation(self):
+        """The next base chunk and the RL observation of it."""
+        self._base = self.runner.actions(np.zeros(self.runner.chunk_shape, np.float32))
+        return chunk_residual_observation(self.runner.observation(),
+                                          normalised_actions(self._base, self.low, self.high))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.runner.start(obs)
+        self.reward.reset()
+        return self.base_observation(), info
+
+    def step(self, residual):
+        residual = np.asarray(residual, dtype=np.float32)
+        if residual.shape != self.action_space.shape:
+            raise InvalidInput(f"residual has shape {residual.shape}; this wrapper takes "
+                               f"{self.action_space.shape} (T_a * action_dim values)")
+        actions = corrected(self._base, residual.reshape(self._base.shape), self.scale,
+                            self.low, self.high)
+        rewards, terminated, truncated, info = execute_chunk(self.env, self.runner, actions)
+        info["executed_actions"] = actions[:len(rewards)]
+        return self.base_observation(), self.reward(rewards), terminated, truncated, info
+
+
+def chunk_residual_space(window_space: spaces.Space, size: int) -> spaces.Space:
+    base = spaces.Box(-np.inf, np.inf, (size,), np.float32)
+    if isinstance(window_space, spaces.Dict):
+        return spaces.Dict({**window_space.spaces, "base_chunk": base})
+    return spaces.Box(-np.inf, np.inf, (window_space.shape[0] + size,), np.float32)
+
+
+def chunk_residual_observation(window_obs, base_n: np.ndarray):
+    if isinstance(window_obs, dict):
+        return {**window_obs, "base_chunk": base_n.ravel()}
+    return np.concatenate([window_obs, base_n.ravel()])

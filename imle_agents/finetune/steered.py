@@ -20,19 +20,27 @@ from gymnasium import spaces
 from imle_agents.common import observations as inputs
 from imle_agents.common.registry import register_agent
 from imle_agents.finetune.latent import ChunkRunner, frozen_policy
-from imle_agents.finetune.residual import BaseActor
+from imle_agents.finetune.residual import (
+    BaseActor,
+    chunk_residual_observation,
+    corrected,
+    normalised_actions,
+)
 from imle_gym.errors import InvalidInput
 
-METHODS = ("latent", "residual")
+# The SB3 algorithms each method's action space takes (Box, Discrete, Box, Box).
+ALGORITHMS_FOR = {"latent": ("sac", "td3", "ppo"), "codebook": ("dqn", "ppo"),
+                  "residual": ("sac", "td3", "ppo"), "chunk-residual": ("sac", "td3", "ppo")}
+METHODS = tuple(ALGORITHMS_FOR)
 
 
 def sb3_algorithms() -> dict[str, type]:
     try:
-        from stable_baselines3 import PPO, SAC, TD3
+        from stable_baselines3 import DQN, PPO, SAC, TD3
     except ImportError as err:
         raise ImportError("fine-tuning needs Stable-Baselines3: pip install "
                           "'imle-policy[rl]'") from err
-    return {"sac": SAC, "td3": TD3, "ppo": PPO}
+    return {"sac": SAC, "td3": TD3, "ppo": PPO, "dqn": DQN}
 
 
 class _Rollout:
@@ -44,21 +52,29 @@ class _Rollout:
 
 @register_agent("steered")
 class SteeredAgent:
-    """``agent`` (frozen) steered by ``model`` (an SB3 SAC, TD3 or PPO).
+    """``agent`` (frozen) steered by ``model`` (an SB3 SAC, TD3, PPO or DQN).
 
-    :param method: ``"latent"`` (the model picks each chunk's latent) or ``"residual"``
-        (the model adds ``scale`` x half-range at most to each action).
+    :param method: ``"latent"`` (the model picks each chunk's latent), ``"codebook"``
+        (it picks the index of one of ``codebook``'s latents), ``"residual"`` (it adds
+        ``scale`` x half-range at most to each action) or ``"chunk-residual"`` (the same
+        on each chunk of the zero latent, decided once per chunk).
+    :param codebook: (n_latents, T_p * A) latents, for ``method="codebook"``.
     """
 
     def __init__(self, agent, model, method: str = "latent", latent_bound: float = 1.5,
-                 scale: float = 0.1, ddim_steps: int = 10) -> None:
+                 scale: float = 0.1, ddim_steps: int = 10,
+                 codebook: np.ndarray | None = None) -> None:
         if method not in METHODS:
             raise InvalidInput(f"method must be one of {METHODS}, got {method!r}")
+        if (method == "codebook") != (codebook is not None):
+            raise InvalidInput("pass codebook= exactly when method='codebook' (the latents "
+                               "the model's indices pick, CodebookSteeringEnv.codebook)")
+        self.codebook = None if codebook is None else np.asarray(codebook, np.float32)
         self.agent, self.model, self.method = agent, model, method
         self.latent_bound, self.scale, self.ddim_steps = latent_bound, scale, ddim_steps
         self.env_id, self.env_kwargs = agent.env_id, agent.env_kwargs
         self.observation_space, self.action_space = agent.observation_space, agent.action_space
-        self._policy = frozen_policy(agent, ddim_steps) if method == "latent" else None
+        self._policy = frozen_policy(agent, ddim_steps) if method != "residual" else None
         self._actor = BaseActor(agent) if method == "residual" else None
         self._context = None
 
@@ -81,8 +97,8 @@ class SteeredAgent:
             ctx["envs"][i] = self._fresh()
         obs = [({k: v[i] for k, v in raw.items()} if is_dict else raw["obs"][i])
                for i in range(n)]
-        if self.method == "latent":
-            actions = self._latent_actions(ctx, obs, deterministic)
+        if self.method != "residual":
+            actions = self._chunk_actions(ctx, obs, deterministic)
         else:
             actions = self._residual_actions(ctx, obs, raw if is_dict else raw["obs"],
                                              starts, deterministic)
@@ -91,25 +107,44 @@ class SteeredAgent:
         return (actions if batched else actions[0]), ctx
 
     def _fresh(self) -> _Rollout:
-        runner = None if self.method != "latent" else \
+        runner = None if self.method == "residual" else \
             ChunkRunner(self.agent, self.ddim_steps, policy=self._policy)
         return _Rollout(runner)
 
-    def _latent_actions(self, ctx, obs: list, deterministic: bool) -> np.ndarray:
+    def _chunk_actions(self, ctx, obs: list, deterministic: bool) -> np.ndarray:
         envs = ctx["envs"]
         for rollout, o in zip(envs, obs):
             (rollout.runner.push if rollout.started else rollout.runner.start)(o)
             rollout.started = True
         need = [i for i, r in enumerate(envs) if not r.queue]
         if need:
-            rl_obs = [envs[i].runner.observation() for i in need]
-            stacked = ({k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
-                       if isinstance(rl_obs[0], dict) else np.stack(rl_obs))
-            z, _ = self.model.predict(stacked, deterministic=deterministic)
-            z = np.clip(z, -self.latent_bound, self.latent_bound)
-            for j, i in enumerate(need):
-                envs[i].queue.extend(envs[i].runner.actions(z[j]))
+            self._plan(envs, need, deterministic)
         return np.stack([r.queue.popleft() for r in envs]).astype(self.action_space.dtype)
+
+    def _plan(self, envs: list[_Rollout], need: list[int], deterministic: bool) -> None:
+        """Queue the next chunk of each env in ``need``, one batched SB3 prediction."""
+        if self.method == "chunk-residual":
+            low, high = self.action_space.low, self.action_space.high
+            zero = np.zeros(envs[0].runner.chunk_shape, np.float32)
+            base = [envs[i].runner.actions(zero) for i in need]
+            rl_obs = [chunk_residual_observation(envs[i].runner.observation(),
+                                                 normalised_actions(b, low, high))
+                      for i, b in zip(need, base)]
+        else:
+            rl_obs = [envs[i].runner.observation() for i in need]
+        stacked = ({k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
+                   if isinstance(rl_obs[0], dict) else np.stack(rl_obs))
+        action, _ = self.model.predict(stacked, deterministic=deterministic)
+        for j, i in enumerate(need):
+            if self.method == "chunk-residual":
+                chunk = corrected(base[j], action[j].reshape(base[j].shape), self.scale,
+                                  low, high)
+            elif self.codebook is not None:
+                chunk = envs[i].runner.actions(self.codebook[int(np.ravel(action[j])[0])])
+            else:
+                z = np.clip(action[j], -self.latent_bound, self.latent_bound)
+                chunk = envs[i].runner.actions(z)
+            envs[i].queue.extend(chunk)
 
     def _residual_actions(self, ctx, obs: list, batch, starts, deterministic) -> np.ndarray:
         base, ctx["base"] = self.agent.predict(batch, state=ctx["base"], episode_start=starts,
@@ -142,6 +177,8 @@ class SteeredAgent:
                 zf.writestr("meta.json", json.dumps(meta, indent=2))
                 zf.write(base, "base.zip")
                 zf.writestr("rl.zip", rl.getvalue())
+                if self.codebook is not None:
+                    zf.writestr("codebook.npy", _npy(self.codebook))
             os.replace(partial, path)
         return path
 
@@ -162,5 +199,13 @@ class SteeredAgent:
                                                                         device=device)
             model = sb3_algorithms()[meta["algo"]].load(io.BytesIO(zf.read("rl.zip")),
                                                         device=device)
+            codebook = (np.load(io.BytesIO(zf.read("codebook.npy")))
+                        if "codebook.npy" in names else None)
         return cls(agent, model, meta["method"], meta["latent_bound"], meta["scale"],
-                   meta["ddim_steps"])
+                   meta["ddim_steps"], codebook)
+
+
+def _npy(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()

@@ -15,10 +15,21 @@ import numpy as np
 from gymnasium import spaces
 
 import imle_gym
-from imle_agents.finetune.latent import LatentSteeringEnv
-from imle_agents.finetune.residual import ResidualEnv
-from imle_agents.finetune.steered import METHODS, sb3_algorithms
+from imle_agents.finetune.latent import CodebookSteeringEnv, LatentSteeringEnv
+from imle_agents.finetune.residual import ChunkResidualEnv, ResidualEnv
+from imle_agents.finetune.steered import ALGORITHMS_FOR, METHODS, sb3_algorithms
 from imle_gym.errors import InvalidInput
+
+# DQN over a codebook: 256x256 Q-network, batch 256, Polyak target updates every step,
+# exploration from 50% random indices (a uniform index is behaviour cloning) to 5%.
+DQN_OPTIONS = {"learning_starts": 0, "batch_size": 256, "tau": 0.005,
+               "target_update_interval": 1, "train_freq": 1, "learning_rate": 3e-4,
+               "exploration_initial_eps": 0.5, "exploration_final_eps": 0.05,
+               "exploration_fraction": 0.2, "policy_kwargs": {"net_arch": [256, 256]}}
+
+# TD3's exploration: Gaussian noise of this std on its [-1, 1]-scaled actions (the
+# TD3 paper's 0.1).
+TD3_NOISE = 0.1
 
 
 def make_env_fn(checkpoint: str, method: str, seed: int, worker: bool = False,
@@ -43,30 +54,42 @@ def make_env_fn(checkpoint: str, method: str, seed: int, worker: bool = False,
 
 
 def wrap(env, agent, method: str, latent_bound: float = 1.5, reward: str = "progress",
-         scale: float = 0.1, ddim_steps: int = 10):
+         scale: float = 0.1, ddim_steps: int = 10, n_latents: int = 32,
+         codebook_seed: int = 0):
     if method == "latent":
         return LatentSteeringEnv(env, agent, latent_bound, reward, ddim_steps=ddim_steps)
+    if method == "codebook":
+        return CodebookSteeringEnv(env, agent, n_latents, codebook_seed, reward,
+                                   ddim_steps=ddim_steps)
     if method == "residual":
         return ResidualEnv(env, agent, scale)
+    if method == "chunk-residual":
+        return ChunkResidualEnv(env, agent, scale, reward, ddim_steps=ddim_steps)
     raise InvalidInput(f"method must be one of {METHODS}, got {method!r}")
 
 
 def warm_start(model, vec_env, n_steps: int, method: str, latent_bound: float,
                seed: int) -> int:
     """Fill an off-policy model's replay buffer with ``n_steps`` wrapper steps of the
-    base policy (latents from N(0, I), clipped; or a zero residual). Returns env steps."""
+    base policy (latents from N(0, I), clipped; codebook indices drawn uniformly; or a
+    zero residual). Returns env steps."""
     rng = np.random.default_rng(seed)
     obs = vec_env.reset()
     env_steps = 0
-    latent = method == "latent"
-    for _ in range(max(1, n_steps // vec_env.num_envs)):
-        shape = (vec_env.num_envs, *vec_env.action_space.shape)
-        action = (np.clip(rng.standard_normal(shape), -latent_bound, latent_bound) if latent
-                  else np.zeros(shape)).astype(np.float32)
+    n = vec_env.num_envs
+    for _ in range(max(1, n_steps // n)):
+        shape = (n, *vec_env.action_space.shape)
+        if method == "codebook":
+            action = rng.integers(vec_env.action_space.n, size=n)
+        elif method == "latent":
+            action = np.clip(rng.standard_normal(shape), -latent_bound,
+                             latent_bound).astype(np.float32)
+        else:
+            action = np.zeros(shape, np.float32)
         next_obs, reward, done, infos = vec_env.step(action)
-        # SB3 rescales actions to [-1, 1] in its buffer for SAC/TD3.
-        model.replay_buffer.add(obs, next_obs, model.policy.scale_action(action), reward,
-                                done, infos)
+        # SB3 rescales Box actions to [-1, 1] in its buffer for SAC/TD3.
+        stored = action if method == "codebook" else model.policy.scale_action(action)
+        model.replay_buffer.add(obs, next_obs, stored, reward, done, infos)
         env_steps += sum(int(i.get("env_steps", 1)) for i in infos)
         obs = next_obs
     model._last_obs = obs
@@ -78,8 +101,14 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
              eval_freq: int = 20_000, eval_episodes: int = 50, seed: int = 0,
              latent_bound: float = 1.5, reward: str = "progress", gamma: float | None = None,
              gradient_steps: int = 2, warm_start_steps: int = 2_000, scale: float = 0.1,
-             resume: bool = False, progress_bar: bool = True) -> dict:
+             n_latents: int = 32, codebook_seed: int = 0, n_step: int = 1,
+             eval_deterministic: bool = True, resume: bool = False,
+             progress_bar: bool = True) -> dict:
     """Fine-tune the agent in ``checkpoint`` with SB3's ``algo``; results in ``out``.
+
+    ``eval_deterministic=False`` scores the steered agent with the RL policy's own
+    sampling (SAC's Gaussian, PPO's categorical, DQN's final epsilon), which keeps the
+    fresh-latent randomness behaviour cloning relies on (docs/finetune.md).
 
     Writes ``best.zip`` and ``last.zip`` (SteeredAgent checkpoints), ``curve.json`` and
     ``curve.png`` (test-seed score against env steps, the starting BC score as a line).
@@ -94,19 +123,26 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
     algorithms = sb3_algorithms()
     if algo not in algorithms:
         raise InvalidInput(f"algo must be one of {sorted(algorithms)}, got {algo!r}")
+    if method not in ALGORITHMS_FOR:
+        raise InvalidInput(f"method must be one of {sorted(ALGORITHMS_FOR)}, got {method!r}")
+    if algo not in ALGORITHMS_FOR[method]:
+        raise InvalidInput(f"--method {method} needs one of --algo "
+                           f"{'/'.join(ALGORITHMS_FOR[method])}, got {algo!r} (a codebook "
+                           "index is a discrete action; latents and residuals are boxes)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = str(checkpoint)
     agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
                                                                           device="cpu")
-    kwargs = {"latent_bound": latent_bound, "reward": reward, "scale": scale}
+    kwargs = {"latent_bound": latent_bound, "reward": reward, "scale": scale,
+              "n_latents": n_latents, "codebook_seed": codebook_seed}
     fns = [make_env_fn(checkpoint, method, seed + i, worker=n_envs > 1, **kwargs)
            for i in range(n_envs)]
     vec_env = DummyVecEnv(fns) if n_envs == 1 else SubprocVecEnv(fns)
     vec_env.seed(seed)
-    chunk = agent.config.action_horizon if method == "latent" else 1
+    chunk = agent.config.action_horizon if method != "residual" else 1
     cls = algorithms[algo]
-    gamma = gamma if gamma is not None else (0.97 if method == "latent" else 0.99)
+    gamma = gamma if gamma is not None else (0.99 if method == "residual" else 0.97)
     log = json.loads((out / "curve.json").read_text()) if resume and \
         (out / "curve.json").exists() else {"bc_score": None, "points": []}
     if resume and (out / "last_model.zip").exists():
@@ -118,16 +154,27 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
         options = {"gamma": gamma, "seed": seed, "device": "cpu", "verbose": 0}
         if algo in ("sac", "td3"):
             options.update(gradient_steps=gradient_steps, learning_starts=0)
+        if algo in ("sac", "td3", "dqn") and n_step > 1:  # SB3's n-step returns
+            options.update(n_steps=n_step)
+        if algo == "dqn":  # SAC's scale of network, batch and soft target updates
+            options.update(DQN_OPTIONS, gradient_steps=gradient_steps)
+        if algo == "td3":  # SB3's TD3 explores with no noise unless given some
+            from stable_baselines3.common.noise import NormalActionNoise
+
+            dim = vec_env.action_space.shape[0]
+            options.update(action_noise=NormalActionNoise(np.zeros(dim), TD3_NOISE * np.ones(dim)))
         dict_obs = isinstance(vec_env.observation_space, spaces.Dict)
         model = cls("MultiInputPolicy" if dict_obs else "MlpPolicy", vec_env, **options)
         done_steps = 0
-        if algo in ("sac", "td3") and warm_start_steps:
+        if algo in ("sac", "td3", "dqn") and warm_start_steps:
             done_steps += warm_start(model, vec_env, warm_start_steps, method, latent_bound,
                                      seed)
     if log["bc_score"] is None:
         log["bc_score"] = evaluate(agent, n_episodes=eval_episodes, progress_bar=False).score
+    log["eval_deterministic"] = eval_deterministic
     callback = EvalEveryEnvSteps(agent, method, out, log, eval_freq, eval_episodes,
-                                 done_steps, env_steps, kwargs, progress_bar)
+                                 done_steps, env_steps, kwargs, progress_bar,
+                                 eval_deterministic)
     remaining = max(0, env_steps - done_steps)
     model.learn(total_timesteps=max(1, remaining // chunk), callback=callback,
                 reset_num_timesteps=not resume)

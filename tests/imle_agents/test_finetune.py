@@ -9,7 +9,13 @@ from gymnasium import spaces
 
 import imle_gym
 from imle_agents import IMLEAgent
-from imle_agents.finetune import LatentSteeringEnv, ResidualEnv, SteeredAgent
+from imle_agents.finetune import (
+    ChunkResidualEnv,
+    CodebookSteeringEnv,
+    LatentSteeringEnv,
+    ResidualEnv,
+    SteeredAgent,
+)
 from imle_gym.errors import InvalidInput
 
 from .test_agent import toy_modes
@@ -63,6 +69,7 @@ def toy_agent():
 
 
 def mean_reward(predict, n=200, seed=0) -> float:
+    """The mean reward of ``predict`` over the ``n`` episodes of seeds seed, seed+1, ..."""
     env, total = ToyModesEnv(), 0.0
     for i in range(n):
         obs, _ = env.reset(seed=seed + i)
@@ -85,36 +92,92 @@ def test_sac_over_the_latent_finds_the_rare_mode_that_bc_visits_one_time_in_five
     assert mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0]) >= 0.9
 
 
+def test_dqn_over_a_codebook_of_prior_latents_finds_the_rare_mode(toy_agent):
+    from stable_baselines3 import DQN
+
+    from imle_agents.finetune.train import DQN_OPTIONS
+
+    env = CodebookSteeringEnv(ToyModesEnv(), toy_agent, n_latents=64)
+    assert env.action_space == spaces.Discrete(64)
+    options = {**DQN_OPTIONS, "batch_size": 64, "learning_rate": 1e-3}
+    model = DQN("MlpPolicy", env, seed=0, device="cpu", **options).learn(3000)
+    steered = SteeredAgent(toy_agent, model, "codebook", codebook=env.codebook)
+    reached = mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0])
+    # The most a choice among these 64 latents can earn: the best index for each x.
+    hits = np.zeros((200, 64), bool)
+    for i in range(200):
+        for k in range(64):
+            env.reset(seed=i)
+            hits[i, k] = env.step(k)[1] > 0
+    best = hits.any(axis=1).mean()
+    assert best > 0.8 and reached >= best - 0.05
+
+
 def test_both_wrappers_pass_the_env_checkers():
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     agent = IMLEAgent.load(CKPT, device="cpu")
-    for wrapper in (LatentSteeringEnv, ResidualEnv):
+    for wrapper in (LatentSteeringEnv, CodebookSteeringEnv, ResidualEnv, ChunkResidualEnv):
         env = wrapper(imle_gym.make("imle/PushT-v0"), agent)
         check_env(env, skip_render_check=True)
         sb3_check_env(env, warn=False)
     assert LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), agent).action_space.shape == (32,)
 
 
-def test_a_termination_inside_a_chunk_ends_the_step_with_the_rewards_so_far():
-    env = LatentSteeringEnv(EndsAtThirdStep(), IMLEAgent.load(CKPT, device="cpu"))
+@pytest.mark.parametrize("wrapper", [LatentSteeringEnv, ChunkResidualEnv])
+def test_a_termination_inside_a_chunk_ends_the_step_with_the_rewards_so_far(wrapper):
+    env = wrapper(EndsAtThirdStep(), IMLEAgent.load(CKPT, device="cpu"))
     env.reset(seed=0)
-    _, reward, terminated, _, info = env.step(np.zeros(32, np.float32))
+    _, reward, terminated, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
     assert terminated and info["env_steps"] == 3 and info["step_rewards"] == [1.0] * 3
     assert reward == 3.0
 
 
-@pytest.mark.parametrize("method", ["latent", "residual"])
+def test_the_chunk_rewards_pay_the_sum_the_gain_in_the_best_or_the_change():
+    from imle_agents.finetune.latent import ChunkReward
+
+    steps = [[0.2, 0.5, 0.4], [0.3, 0.45]]
+    paid = {}
+    for kind in ("sum", "progress", "delta"):
+        reward = ChunkReward(kind, scale=10.0)
+        paid[kind] = [reward(r) for r in steps]
+    assert paid["sum"] == pytest.approx([1.1, 0.75])
+    assert paid["progress"] == pytest.approx([5.0, 0.0])  # the best stays 0.5
+    assert paid["delta"] == pytest.approx([4.0, 0.5])  # 0 -> 0.4 -> 0.45: the final 4.5
+
+
+def test_the_chunk_residual_moves_the_zero_latent_chunk_by_the_bounded_correction():
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    env = ChunkResidualEnv(imle_gym.make("imle/PushT-v0"), agent, scale=0.1)
+    assert env.action_space.shape == (agent.config.action_horizon * 2,)
+    obs, _ = env.reset(seed=0)
+    base = env._base.copy()
+    half = (agent.action_space.high - agent.action_space.low) / 2
+    np.testing.assert_allclose(obs[-base.size:], ((base - agent.action_space.low) / half - 1)
+                               .ravel(), atol=1e-5)
+    push = np.tile([1.0, -0.5], len(base)).astype(np.float32)
+    info = env.step(push)[-1]
+    expected = np.clip(base + 0.1 * half * np.array([1.0, -0.5]), agent.action_space.low,
+                       agent.action_space.high)
+    np.testing.assert_allclose(info["executed_actions"], expected, rtol=1e-6)
+    env.reset(seed=0)
+    info = env.step(np.full(env.action_space.shape, 5.0, np.float32))[-1]  # clipped to 1
+    assert np.all(info["executed_actions"] - base <= 0.1 * half + 1e-3)
+
+
+@pytest.mark.parametrize("method", ["latent", "codebook", "residual", "chunk-residual"])
 def test_steered_agent_save_and_load_act_the_same(tmp_path, method):
-    from stable_baselines3 import SAC
+    from stable_baselines3 import DQN, SAC
 
     agent = IMLEAgent.load(CKPT, device="cpu")
-    wrapper = LatentSteeringEnv if method == "latent" else ResidualEnv
-    model = SAC("MlpPolicy", wrapper(imle_gym.make("imle/PushT-v0"), agent), seed=0,
-                learning_starts=0, device="cpu")
+    wrapper = {"latent": LatentSteeringEnv, "codebook": CodebookSteeringEnv,
+               "residual": ResidualEnv, "chunk-residual": ChunkResidualEnv}[method]
+    env = wrapper(imle_gym.make("imle/PushT-v0"), agent)
+    model = (DQN if method == "codebook" else SAC)("MlpPolicy", env, seed=0,
+                                                   learning_starts=0, device="cpu")
     model.learn(10)
-    steered = SteeredAgent(agent, model, method)
+    steered = SteeredAgent(agent, model, method, codebook=getattr(env, "codebook", None))
     loaded = SteeredAgent.load(steered.save(tmp_path / "steered.zip"))
     env = imle_gym.make("imle/PushT-v0")
     obs, _ = env.reset(seed=3)
@@ -133,6 +196,13 @@ def test_bad_input_is_refused_clearly():
     env.reset(seed=0)
     with pytest.raises(InvalidInput, match="latent has shape"):
         env.step(np.zeros(5, np.float32))
+    codebook = CodebookSteeringEnv(imle_gym.make("imle/PushT-v0"), agent, n_latents=4)
+    codebook.reset(seed=0)
+    with pytest.raises(InvalidInput, match="outside 0..3"):
+        codebook.step(4)
+    from imle_agents.finetune import finetune
+    with pytest.raises(InvalidInput, match="needs one of --algo dqn/ppo"):
+        finetune(CKPT, "unused", method="codebook", algo="sac")
     fresh = IMLEAgent("MlpPolicy", imle_gym.make("imle/PushT-v0"))
     with pytest.raises(InvalidInput, match="untrained"):
         LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), fresh)
@@ -169,3 +239,13 @@ def test_the_latent_wrapper_runs_in_subprocess_vector_envs():
         assert obs.shape == (2, 10) and [i["env_steps"] for i in infos] == [8, 8]
     finally:
         envs.close()
+
+
+def test_the_headroom_bench_measures_how_far_the_latent_moves_the_actions():
+    from imle_agents.bench.steering_headroom import chunk_spread
+
+    env = CodebookSteeringEnv(imle_gym.make("imle/PushT-v0"), IMLEAgent.load(CKPT), n_latents=8)
+    env.reset(seed=0)
+    assert np.all(chunk_spread(env) > 0)  # distinct latents, distinct chunks
+    env.codebook[:] = env.codebook[3]
+    np.testing.assert_allclose(chunk_spread(env), 0, atol=1e-4)
