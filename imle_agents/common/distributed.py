@@ -29,6 +29,7 @@ writes checkpoints (``save`` on another rank writes nothing).
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 from dataclasses import dataclass
@@ -81,8 +82,21 @@ def join(device: torch.device) -> Group:
     if not dist.is_initialized():
         backend = "nccl" if device.type == "cuda" else "gloo"
         dist.init_process_group(backend)
+        atexit.register(_leave)
     _GROUP = Group(dist.get_rank(), dist.get_world_size(), _ROWS_OF_ONE_BATCH)
     return _GROUP
+
+
+def _leave() -> None:
+    """At exit: wait for every rank (rank 0 may still be writing its checkpoint), then
+    tear the process group down. A rank that exits with the group alive can abort in
+    its communication threads' destructors ("terminate called without an active
+    exception"), and torchrun then reports the whole run failed."""
+    if dist.is_initialized():
+        try:
+            dist.barrier()
+        finally:
+            dist.destroy_process_group()
 
 
 def device_for_rank(device: torch.device) -> torch.device:

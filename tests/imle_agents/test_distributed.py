@@ -19,8 +19,10 @@ def _run(out: Path, kind: str, nproc: int) -> dict:
     env.pop("WORLD_SIZE", None)
     launcher = ([sys.executable, "-m", "torch.distributed.run", "--standalone",
                  f"--nproc_per_node={nproc}"] if nproc > 1 else [sys.executable])
-    subprocess.run([*launcher, str(WORKER), str(out), kind], check=True, env=env,
-                   capture_output=True, timeout=300)
+    done = subprocess.run([*launcher, str(WORKER), str(out), kind], env=env,
+                          capture_output=True, text=True, timeout=300)
+    if done.returncode:
+        pytest.fail(f"{nproc} process(es) exited {done.returncode}:\n{done.stderr[-3000:]}")
     return json.loads((out / "logs.json").read_text())
 
 
