@@ -158,9 +158,8 @@ class ChunkResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def base_observation(self):
         """The next base chunk and the RL observation of it."""
-        self._base = self.runner.actions(np.zeros(self.runner.chunk_shape, np.float32))
-        return chunk_residual_observation(self.runner.observation(),
-                                          normalised_actions(self._base, self.low, self.high))
+        self._base, obs = base_chunk_and_observation(self.runner, self.low, self.high)
+        return obs
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -185,6 +184,14 @@ def chunk_residual_space(window_space: spaces.Space, size: int) -> spaces.Space:
     if isinstance(window_space, spaces.Dict):
         return spaces.Dict({**window_space.spaces, "base_chunk": base})
     return spaces.Box(-np.inf, np.inf, (window_space.shape[0] + size,), np.float32)
+
+
+def base_chunk_and_observation(runner: ChunkRunner, low: np.ndarray, high: np.ndarray):
+    """The zero latent's executed chunk for ``runner``'s window, and the chunk-residual
+    RL observation of it (the wrapper and ``SteeredAgent`` both act from these)."""
+    base = runner.actions(np.zeros(runner.chunk_shape, np.float32))
+    return base, chunk_residual_observation(runner.observation(),
+                                            normalised_actions(base, low, high))
 
 
 def chunk_residual_observation(window_obs, base_n: np.ndarray):

@@ -20,12 +20,7 @@ from gymnasium import spaces
 from imle_agents.common import observations as inputs
 from imle_agents.common.registry import register_agent
 from imle_agents.finetune.latent import ChunkRunner, frozen_policy
-from imle_agents.finetune.residual import (
-    BaseActor,
-    chunk_residual_observation,
-    corrected,
-    normalised_actions,
-)
+from imle_agents.finetune.residual import BaseActor, base_chunk_and_observation, corrected
 from imle_gym.errors import InvalidInput
 
 # The SB3 algorithms each method's action space takes (Box, Discrete, Box, Box).
@@ -123,13 +118,10 @@ class SteeredAgent:
 
     def _plan(self, envs: list[_Rollout], need: list[int], deterministic: bool) -> None:
         """Queue the next chunk of each env in ``need``, one batched SB3 prediction."""
+        low, high = self.action_space.low, self.action_space.high
         if self.method == "chunk-residual":
-            low, high = self.action_space.low, self.action_space.high
-            zero = np.zeros(envs[0].runner.chunk_shape, np.float32)
-            base = [envs[i].runner.actions(zero) for i in need]
-            rl_obs = [chunk_residual_observation(envs[i].runner.observation(),
-                                                 normalised_actions(b, low, high))
-                      for i, b in zip(need, base)]
+            base, rl_obs = zip(*(base_chunk_and_observation(envs[i].runner, low, high)
+                                 for i in need))
         else:
             rl_obs = [envs[i].runner.observation() for i in need]
         stacked = ({k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
