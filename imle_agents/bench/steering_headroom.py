@@ -32,6 +32,7 @@ from imle_agents.common.checkpoint import read_meta
 from imle_agents.common.registry import agent_class_named
 from imle_agents.finetune.latent import CodebookSteeringEnv
 from imle_agents.finetune.residual import half_range
+from imle_gym.errors import InvalidInput
 
 SEED0 = 100_000
 
@@ -65,8 +66,11 @@ def chunk_spread(env: CodebookSteeringEnv) -> np.ndarray:
 
 def headroom(checkpoint: str, episodes: int = 10, n_latents: int = 32,
              codebook_seed: int = 0) -> dict:
-    agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
-                                                                          device="cpu")
+    agent_class = read_meta(checkpoint)["agent_class"]
+    if agent_class == "SteeredAgent":
+        raise InvalidInput(f"{checkpoint} is a fine-tuned SteeredAgent: measure the agent it "
+                           "steers (the checkpoint given to imle finetune)")
+    agent = agent_class_named(agent_class).load(checkpoint, device="cpu")
     env = CodebookSteeringEnv(imle_gym.make(agent.env_id, **agent.env_kwargs), agent,
                               n_latents=n_latents, codebook_seed=codebook_seed)
     rng = np.random.default_rng(codebook_seed)

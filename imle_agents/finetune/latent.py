@@ -204,6 +204,9 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if z.shape != self.action_space.shape:
             raise InvalidInput(f"latent has shape {z.shape}; this wrapper takes "
                                f"{self.action_space.shape} (T_p * action_dim values)")
+        if not np.all(np.isfinite(z)):
+            raise InvalidInput("the latent holds NaN or infinite values: check the RL "
+                               "policy's output (a diverged critic or actor)")
         return self.step_latent(np.clip(z, -self.latent_bound, self.latent_bound))
 
     def step_latent(self, z: np.ndarray):

@@ -172,6 +172,9 @@ class ChunkResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if residual.shape != self.action_space.shape:
             raise InvalidInput(f"residual has shape {residual.shape}; this wrapper takes "
                                f"{self.action_space.shape} (T_a * action_dim values)")
+        if not np.all(np.isfinite(residual)):
+            raise InvalidInput("the residual holds NaN or infinite values: check the RL "
+                               "policy's output (a diverged critic or actor)")
         actions = corrected(self._base, residual.reshape(self._base.shape), self.scale,
                             self.low, self.high)
         rewards, terminated, truncated, info = execute_chunk(self.env, self.runner, actions)

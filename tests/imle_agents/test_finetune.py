@@ -196,6 +196,14 @@ def test_bad_input_is_refused_clearly():
     env.reset(seed=0)
     with pytest.raises(InvalidInput, match="latent has shape"):
         env.step(np.zeros(5, np.float32))
+    with pytest.raises(InvalidInput, match="NaN"):
+        env.step(np.full(32, np.nan, np.float32))
+    chunk_residual = ChunkResidualEnv(imle_gym.make("imle/PushT-v0"), agent)
+    chunk_residual.reset(seed=0)
+    with pytest.raises(InvalidInput, match="NaN"):
+        chunk_residual.step(np.full(chunk_residual.action_space.shape, np.nan, np.float32))
+    with pytest.raises(InvalidInput, match="residual has shape"):
+        chunk_residual.step(np.zeros(3, np.float32))
     codebook = CodebookSteeringEnv(imle_gym.make("imle/PushT-v0"), agent, n_latents=4)
     codebook.reset(seed=0)
     with pytest.raises(InvalidInput, match="outside 0..3"):
@@ -249,3 +257,16 @@ def test_the_headroom_bench_measures_how_far_the_latent_moves_the_actions():
     assert np.all(chunk_spread(env) > 0)  # distinct latents, distinct chunks
     env.codebook[:] = env.codebook[3]
     np.testing.assert_allclose(chunk_spread(env), 0, atol=1e-4)
+
+
+def test_the_headroom_bench_refuses_a_steered_checkpoint(tmp_path):
+    from stable_baselines3 import SAC
+
+    from imle_agents.bench.steering_headroom import headroom
+
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    model = SAC("MlpPolicy", LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), agent),
+                device="cpu")
+    path = SteeredAgent(agent, model).save(tmp_path / "steered.zip")
+    with pytest.raises(InvalidInput, match="measure the agent it steers"):
+        headroom(str(path))
