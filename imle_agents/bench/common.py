@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import platform
+import re
 import subprocess
 import sys
 import time
@@ -44,6 +45,36 @@ def write_results(out: Path, name: str, table: str, data: dict) -> None:
     (out / f"{name}.json").write_text(json.dumps(data, indent=2, default=str))
     print(table)
     print(f"\nwritten: {out / (name + '.md')}, {out / (name + '.json')}")
+
+
+def parse_methods(text: str) -> dict[str, tuple[str, dict]]:
+    """``"imle,diffusion,reuse4=imle:candidate_reuse=4+n_samples=10"`` ->
+    {name: (agent kind, config)}: methods split at commas, a variant's keys at ``+``, each
+    value read as JSON where it parses (``4``, ``0.1``, ``true``, ``[256,256]``), else
+    as a string.
+    The suites that compare methods (``wallclock``, ``modes``) take their ``--methods``
+    this way."""
+    from imle_agents import AGENTS
+
+    methods: dict[str, tuple[str, dict]] = {}
+    for item in filter(None, re.split(r",(?![^\[]*\])", text)):  # not inside [..]
+        name, sep, spec = item.partition("=")
+        if not sep:
+            name, spec = item, item
+        kind, _, settings = spec.partition(":")
+        if kind not in AGENTS:
+            raise SystemExit(f"--methods: {kind!r} is no agent; agents: {sorted(AGENTS)}")
+        config = {}
+        for pair in filter(None, settings.split("+")):
+            key, sep, value = pair.partition("=")
+            if not sep:
+                raise SystemExit(f"--methods: write a variant's config as key=value, got {pair!r}")
+            try:
+                config[key] = json.loads(value)
+            except json.JSONDecodeError:
+                config[key] = value
+        methods[name] = (kind, config)
+    return methods
 
 
 def run_python(code: str, env: dict | None = None) -> str:

@@ -1,6 +1,6 @@
 """Mode coverage from 20 samples: the paper's Figure 1 (top) study, for all three methods.
 
-    imle bench modes [--quick] [--steps 3000]
+    imle bench modes [--quick] [--steps 3000] [--seeds 0,1,2] [--methods imle,eps=imle:epsilon=0.1]
 
 A 1-D conditional function with two branches, y = +/-(0.6 + 0.25 sin(3x)), equally
 likely for every x, observed at 20 random x only. Each method learns p(y | x) with the
@@ -21,8 +21,14 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
-from imle_agents import DiffusionAgent, FlowMatchingAgent, IMLEAgent
-from imle_agents.bench.common import add_device_argument, machine, markdown_table, write_results
+from imle_agents import AGENTS, DiffusionAgent, FlowMatchingAgent, IMLEAgent
+from imle_agents.bench.common import (
+    add_device_argument,
+    machine,
+    markdown_table,
+    parse_methods,
+    write_results,
+)
 from imle_gym.demos import DemoDataset, Episode
 
 METHODS = {
@@ -65,40 +71,65 @@ def evaluate_samples(xs: np.ndarray, samples: np.ndarray, rng) -> dict:
             "w1": float(np.mean(w1))}
 
 
+def train_and_sample(cls, config: dict, seed: int, steps: int, device: str,
+                     xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Train one method on the 20-point set of ``seed``; (200 samples at each of ``xs``,
+    the training x, the training y)."""
+    x_train, y_train = training_set(20, seed)
+    episodes = [Episode(np.array([[y]], np.float32), {"x": np.array([[x]], np.float32)},
+                        name=f"demo_{i}") for i, (x, y) in enumerate(zip(x_train, y_train))]
+    agent = cls("MlpPolicy", observation_space=spaces.Box(-1, 1, (1,), np.float32),
+                action_space=spaces.Box(-2, 2, (1,), np.float32), seed=seed,
+                device=device, **{**COMMON, **config})
+    agent.learn(DemoDataset(episodes), n_steps=steps, progress_bar=True)
+    samples = np.stack([agent.sample(np.array([x], np.float32), n=200, seed=i)[:, 0, 0]
+                        for i, x in enumerate(xs)])
+    return samples, x_train, y_train
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     add_device_argument(parser)
     parser.add_argument("--steps", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", default="0", help="comma-separated seeds (each its own "
+                        "20-point set and training); the table is their mean")
+    parser.add_argument("--methods", default=None, help="instead of the four methods, e.g. "
+                        "imle,eps0.1=imle:epsilon=0.1+n_samples=40 (imle_agents/bench/common.py)")
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     steps = args.steps or (1500 if args.quick else 4000)
-    x_train, y_train = training_set(20, args.seed)
-    episodes = [Episode(np.array([[y]], np.float32), {"x": np.array([[x]], np.float32)},
-                        name=f"demo_{i}") for i, (x, y) in enumerate(zip(x_train, y_train))]
-    demos = DemoDataset(episodes)
+    seeds = [int(v) for v in args.seeds.split(",")]
+    methods = METHODS
+    if args.methods:
+        methods = {name: (AGENTS[kind], config)
+                   for name, (kind, config) in parse_methods(args.methods).items()}
     xs = np.linspace(-1, 1, 41)
     rng = np.random.default_rng(1)
-    data = {"machine": machine(), "steps": steps, "n_train": 20, "results": {}}
-    samples_by_method = {}
-    for name, (cls, config) in METHODS.items():
-        agent = cls("MlpPolicy", observation_space=spaces.Box(-1, 1, (1,), np.float32),
-                    action_space=spaces.Box(-2, 2, (1,), np.float32), seed=args.seed,
-                    device=args.device, **COMMON, **config)
-        agent.learn(demos, n_steps=steps, progress_bar=True)
-        samples = np.stack([agent.sample(np.array([x], np.float32), n=200, seed=i)[:, 0, 0]
-                            for i, x in enumerate(xs)])
-        samples_by_method[name] = samples
-        data["results"][name] = evaluate_samples(xs, samples, rng)
+    data = {"machine": machine(), "steps": steps, "n_train": 20, "seeds": seeds,
+            "results": {}, "per_seed": {}}
+    samples_by_method, first_set = {}, None
+    for name, (cls, config) in methods.items():
+        per_seed = []
+        for seed in seeds:
+            samples, x_train, y_train = train_and_sample(cls, config, seed, steps,
+                                                         args.device, xs)
+            per_seed.append(evaluate_samples(xs, samples, rng))
+            if seed == seeds[0]:
+                samples_by_method[name], first_set = samples, (x_train, y_train)
+        data["per_seed"][name] = per_seed
+        data["results"][name] = {k: float(np.mean([r[k] for r in per_seed]))
+                                 for k in per_seed[0]}
     rows = [[k, f"{v['modes_covered']:.0%}", f"{v['averaged']:.1%}", f"{v['w1']:.3f}"]
             for k, v in data["results"].items()]
     table = markdown_table(["method", "modes covered", "samples between modes",
                             "W1 to truth"], rows)
-    table += f"\n\n20 training points, {steps} gradient steps each, MLP 128x128, seed {args.seed}."
+    table += (f"\n\n20 training points, {steps} gradient steps each, MLP 128x128 unless "
+              "a variant sets mlp_hidden, "
+              f"{'seed' if len(seeds) == 1 else 'mean over seeds'} {args.seeds}.")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plot(out / "modes.png", xs, x_train, y_train, samples_by_method)
+    plot(out / "modes.png", xs, *first_set, samples_by_method)
     write_results(out, "modes", table, data)
 
 

@@ -1,7 +1,7 @@
 """Time of one training step: RS-IMLE's forms against each other and against DDPM and Flow.
 
     imle bench train-step [--down-dims 256,512,1024] [--batch 64] [--m 20]
-                          [--agent-dims 64,128,256]
+                          [--agent-dims 64,128,256] [--agent-steps-only]
 
 Table 1 (the bare UNet, random data): "efficient" generates the m candidates without
 gradient and re-runs the generator on the selected latents; "reference" backpropagates
@@ -12,9 +12,10 @@ Table 2 (the agents' own ``trainer.train_step`` on Push-T windows of the shipped
 the CPU preset's UNet ``--agent-dims``): a DDPM step and a Flow step beside IMLE steps
 with and without bf16 candidates, fewer candidates, and reused latents
 (``candidate_reuse`` R: in steady state 1/R of a batch draws candidates; the cache is
-primed and staggered so that each timed step has that share). The ratio to the DDPM
-step is measured in the same run. Each variant runs in a fresh process; median of the
-timed repeats.
+primed and staggered so that each timed step has that share), and the CPU preset with
+the whole step under bf16 autocast or its generator through ``torch.compile``. The
+ratio to the DDPM step is measured in the same run. Each variant runs in a fresh
+process; median of the timed repeats.
 """
 
 from __future__ import annotations
@@ -63,10 +64,14 @@ demos = demo_store.load(shipped_demos("pusht")).subset(50, seed=0)
 agent = AGENTS[{kind!r}]("MlpPolicy", imle_gym.make("imle/PushT-v0"), seed=0,
                          down_dims={dims}, batch_size={batch}, **{config!r})
 run = agent.trainer.setup_learn(demos, 10, None, None, None, 0, 0, None)
-reuse, b = {reuse}, {batch}
+reuse, b, extra = {reuse}, {batch}, {extra!r}
 groups = [np.arange(g * b, (g + 1) * b) for g in range(reuse)]
+if extra == "compile":  # the generator's forward through inductor; its shapes vary
+    net = agent.policy.generator
+    net.forward = torch.compile(net.forward, dynamic=True)
 def step(rows):
-    agent.trainer.train_step(run.windows.batch(rows), rows if reuse > 1 else None)
+    with torch.autocast("cpu", torch.bfloat16, enabled=extra == "bf16 step"):
+        agent.trainer.train_step(run.windows.batch(rows), rows if reuse > 1 else None)
 if reuse > 1:  # prime every latent, then stagger: 1/R of each visit draws candidates
     agent._latent_cache = LatentCache(reuse * b, agent.chunk_shape, reuse)
     for rows in groups:
@@ -75,6 +80,8 @@ if reuse > 1:  # prime every latent, then stagger: 1/R of each visit draws candi
         agent._latent_cache.uses_left[rows] = torch.arange(b) % reuse
 else:
     step(groups[0])
+for rows in groups * (3 if extra == "compile" else 0):  # compile every shape untimed
+    step(rows)
 times = []
 for i in range({repeats} * reuse):
     rows = groups[i % reuse]
@@ -83,25 +90,34 @@ mean_of_cycles = [sum(times[k:k + reuse]) / reuse for k in range(0, len(times), 
 print(json.dumps({{"seconds": sorted(mean_of_cycles)[len(mean_of_cycles) // 2]}}))
 """
 
-#: Table 2's variants: (agent kind, config over the CPU preset, candidate_reuse).
+#: Table 2's variants: (agent kind, config over the agent's defaults, candidate_reuse,
+#: extra), extra "compile" (``torch.compile`` of the generator, compiled before timing) or
+#: "bf16 step" (the whole step, backward included, under bfloat16 autocast).
 AGENT_VARIANTS = {
-    "DDPM (Diffusion)": ("diffusion", {}, 1),
-    "Flow matching": ("flow", {}, 1),
-    "IMLE m=20, fp32 candidates": ("imle", {"candidate_autocast": False}, 1),
-    "IMLE m=20, bf16 candidates": ("imle", {"candidate_autocast": True, "candidate_reuse": 1}, 1),
-    "IMLE m=10, bf16": ("imle", {"candidate_autocast": True, "n_samples": 10}, 1),
-    "IMLE m=20, bf16, reuse 2": ("imle", {"candidate_autocast": True, "candidate_reuse": 2}, 2),
+    "DDPM (Diffusion)": ("diffusion", {}, 1, ""),
+    "Flow matching": ("flow", {}, 1, ""),
+    "IMLE m=20, fp32 candidates": ("imle", {"candidate_autocast": False}, 1, ""),
+    "IMLE m=20, bf16 candidates": ("imle", {"candidate_autocast": True, "candidate_reuse": 1},
+                                   1, ""),
+    "IMLE m=10, bf16": ("imle", {"candidate_autocast": True, "n_samples": 10}, 1, ""),
+    "IMLE m=20, bf16, reuse 2": ("imle", {"candidate_autocast": True, "candidate_reuse": 2},
+                                 2, ""),
     "IMLE m=20, bf16, reuse 4 (CPU preset)": ("imle", {"candidate_autocast": True,
-                                                       "candidate_reuse": 4}, 4),
+                                                       "candidate_reuse": 4}, 4, ""),
+    "IMLE CPU preset, bf16 whole step": ("imle", {"candidate_autocast": True,
+                                                  "candidate_reuse": 4}, 4, "bf16 step"),
+    "IMLE CPU preset, torch.compile": ("imle", {"candidate_autocast": True,
+                                                "candidate_reuse": 4}, 4, "compile"),
+    "DDPM, torch.compile": ("diffusion", {}, 1, "compile"),
 }
 
 
 def agent_steps(dims: tuple[int, ...], batch: int, repeats: int) -> tuple[str, dict]:
     """Table 2: each variant's step through its agent's trainer, and its ratio to DDPM's."""
     data = {}
-    for name, (kind, config, reuse) in AGENT_VARIANTS.items():
+    for name, (kind, config, reuse, extra) in AGENT_VARIANTS.items():
         code = AGENT_STEP.format(kind=kind, config=config, dims=dims, batch=batch,
-                                 reuse=reuse, repeats=repeats)
+                                 reuse=reuse, repeats=repeats, extra=extra)
         data[name] = json.loads(run_python(code).strip().splitlines()[-1])
     ddpm = data["DDPM (Diffusion)"]["seconds"]
     rows = [[name, f"{r['seconds'] * 1000:.0f}", f"{r['seconds'] / ddpm:.2f}x"]
@@ -118,9 +134,17 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--agent-dims", default="64,128,256",
                         help="UNet of table 2 (default: the CPU preset's)")
+    parser.add_argument("--agent-steps-only", action="store_true",
+                        help="table 2 only (table 1's paper-size reference step takes minutes)")
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     dims = tuple(int(d) for d in args.down_dims.split(","))
+    agent_dims = tuple(int(d) for d in args.agent_dims.split(","))
+    if args.agent_steps_only:
+        table, data = agent_steps(agent_dims, args.batch, 3 * args.repeats)
+        write_results(Path(args.out), "train_step_agents", table,
+                      {"machine": machine(), "agent_steps": data})
+        return
     variants = {"reference (backprop through all m)": (False, False),
                 "efficient": (True, False), "efficient + bf16 candidates": (True, True)}
     data, rows = {"machine": machine(), "down_dims": dims, "batch": args.batch, "m": args.m}, []
@@ -136,7 +160,6 @@ def main() -> None:
     table = markdown_table(["RS-IMLE step", "seconds", "speed-up", "peak extra memory (MB)"],
                            rows)
     table += f"\n\nUNet {dims}, batch {args.batch}, m = {args.m}, {data['machine']['cpu']}"
-    agent_dims = tuple(int(d) for d in args.agent_dims.split(","))
     agent_table, data["agent_steps"] = agent_steps(agent_dims, args.batch, 3 * args.repeats)
     write_results(Path(args.out), "train_step", table + "\n\n" + agent_table, data)
 

@@ -30,7 +30,13 @@ from pathlib import Path
 
 import imle_gym
 from imle_agents import AGENTS
-from imle_agents.bench.common import add_device_argument, finish_plot, machine, markdown_table
+from imle_agents.bench.common import (
+    add_device_argument,
+    finish_plot,
+    machine,
+    markdown_table,
+    parse_methods,
+)
 from imle_agents.bench.sample_efficiency import METHODS
 from imle_agents.evaluation import evaluate
 from imle_agents.report import cpu_preset
@@ -40,30 +46,6 @@ from imle_gym.demos.shipped import shipped_demos
 QUICK = {"minutes": [10.0, 20.0], "seeds": [0]}
 FULL = {"minutes": [5.0, 10.0, 20.0, 40.0, 80.0], "seeds": [0, 1]}
 LABELS = {kind: label for label, kind in METHODS.items()}  # the suites' one naming
-
-
-def parse_methods(text: str) -> dict[str, tuple[str, dict]]:
-    """``"imle,diffusion,reuse4=imle:candidate_reuse=4+n_samples=10"`` ->
-    {name: (agent kind, config)}: methods split at commas, a variant's keys at ``+``."""
-    methods: dict[str, tuple[str, dict]] = {}
-    for item in filter(None, text.split(",")):
-        name, sep, spec = item.partition("=")
-        if not sep:
-            name, spec = item, item
-        kind, _, settings = spec.partition(":")
-        if kind not in AGENTS:
-            raise SystemExit(f"--methods: {kind!r} is no agent; agents: {sorted(AGENTS)}")
-        config = {}
-        for pair in filter(None, settings.split("+")):
-            key, sep, value = pair.partition("=")
-            if not sep:
-                raise SystemExit(f"--methods: write a variant's config as key=value, got {pair!r}")
-            try:
-                config[key] = json.loads(value)
-            except json.JSONDecodeError:
-                config[key] = value
-        methods[name] = (kind, config)
-    return methods
 
 
 def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: int,

@@ -60,3 +60,6 @@ def run(args: argparse.Namespace) -> None:
     best = max(log["points"], key=lambda p: p["score"])
     print(f"behaviour cloning {log['bc_score']:.3f}; best {best['score']:.3f} after "
           f"{best['env_steps']:,} env steps; {args.out}/best.zip, curve.png")
+    if best["score"] <= log["bc_score"]:  # best.zip is the best of the RL evaluations only
+        print(f"no evaluation beat behaviour cloning: {args.checkpoint} stays the better "
+              "policy (see docs/finetune.md for what limits the gain)")

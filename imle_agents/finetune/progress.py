@@ -4,6 +4,7 @@ seeds every ``eval_freq`` env steps, the best and last checkpoints, and the curv
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -70,7 +71,9 @@ class EvalEveryEnvSteps(BaseCallback):
         self.bar.close()
 
     def write(self) -> None:
-        (self.out / "curve.json").write_text(json.dumps(self.log, indent=2))
+        tmp = self.out / "curve.json.tmp"  # renamed into place: a cut run keeps a whole file
+        tmp.write_text(json.dumps(self.log, indent=2))
+        os.replace(tmp, self.out / "curve.json")
         plot_curve(self.out / "curve.png", self.log, self.method)
 
 

@@ -224,9 +224,13 @@ def test_finetune_command_runs_evaluates_and_resumes(tmp_path, capsys):
     args = ["finetune", str(CKPT), "--out", str(tmp_path / "ft"), "--env-steps", "400",
             "--eval-freq", "200", "--eval-episodes", "2", "--warm-start", "20"]
     main(args)
-    assert "behaviour cloning" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "behaviour cloning" in out
     for name in ("best.zip", "last.zip", "curve.png", "curve.json"):
         assert (tmp_path / "ft" / name).exists()
+    log = json.loads((tmp_path / "ft/curve.json").read_text())
+    best = max(p["score"] for p in log["points"])  # best.zip: the best RL evaluation only
+    assert ("no evaluation beat behaviour cloning" in out) == (best <= log["bc_score"])
     main([*args[:5], "800", *args[6:], "--resume"])
     steps = [p["env_steps"] for p in json.loads((tmp_path / "ft/curve.json").read_text())
              ["points"]]

@@ -7,17 +7,21 @@ import sys
 import pytest
 
 from imle_agents.bench import wallclock
+from imle_agents.bench.common import parse_methods
 
 
 def test_methods_and_variants_parse():
-    methods = wallclock.parse_methods("imle,reuse4=imle:candidate_reuse=4+n_samples=10,flow")
+    methods = parse_methods("imle,reuse4=imle:candidate_reuse=4+n_samples=10,flow")
     assert methods == {"imle": ("imle", {}),
                        "reuse4": ("imle", {"candidate_reuse": 4, "n_samples": 10}),
                        "flow": ("flow", {})}
+    assert parse_methods("imle,wide=imle:mlp_hidden=[256,256]+epsilon=0.1,diffusion") == {
+        "imle": ("imle", {}), "wide": ("imle", {"mlp_hidden": [256, 256], "epsilon": 0.1}),
+        "diffusion": ("diffusion", {})}  # a list's commas do not split methods
     with pytest.raises(SystemExit, match="no agent"):
-        wallclock.parse_methods("imle,gan")
+        parse_methods("imle,gan")
     with pytest.raises(SystemExit, match="key=value"):
-        wallclock.parse_methods("x=imle:candidate_reuse")
+        parse_methods("x=imle:candidate_reuse")
 
 
 def saved_run(folder, name, minutes, seed, score):
