@@ -144,6 +144,19 @@ class ChunkReward:
         return reward
 
 
+def checked_rl_action(value, space: spaces.Box, what: str, layout: str) -> np.ndarray:
+    """The RL policy's action as float32, refused by name when its shape is not
+    ``space``'s (``layout`` says what the values are) or it holds NaN or inf."""
+    value = np.asarray(value, dtype=np.float32)
+    if value.shape != space.shape:
+        raise InvalidInput(f"{what} has shape {value.shape}; this wrapper takes "
+                           f"{space.shape} ({layout})")
+    if not np.all(np.isfinite(value)):
+        raise InvalidInput(f"the {what} holds NaN or infinite values: check the RL "
+                           "policy's output (a diverged critic or actor)")
+    return value
+
+
 def execute_chunk(env: gym.Env, runner: ChunkRunner, actions: np.ndarray):
     """Step ``env`` through ``actions`` (pushing each observation into ``runner``),
     stopping at a termination or truncation: ``(rewards, terminated, truncated, info)``."""
@@ -200,13 +213,7 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self.runner.observation(), info
 
     def step(self, z):
-        z = np.asarray(z, dtype=np.float32)
-        if z.shape != self.action_space.shape:
-            raise InvalidInput(f"latent has shape {z.shape}; this wrapper takes "
-                               f"{self.action_space.shape} (T_p * action_dim values)")
-        if not np.all(np.isfinite(z)):
-            raise InvalidInput("the latent holds NaN or infinite values: check the RL "
-                               "policy's output (a diverged critic or actor)")
+        z = checked_rl_action(z, self.action_space, "latent", "T_p * action_dim values")
         return self.step_latent(np.clip(z, -self.latent_bound, self.latent_bound))
 
     def step_latent(self, z: np.ndarray):

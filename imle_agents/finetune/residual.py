@@ -23,6 +23,7 @@ from imle_agents.finetune.latent import (
     ChunkReward,
     ChunkRunner,
     check_spaces,
+    checked_rl_action,
     execute_chunk,
     frozen_policy,
 )
@@ -168,13 +169,8 @@ class ChunkResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self.base_observation(), info
 
     def step(self, residual):
-        residual = np.asarray(residual, dtype=np.float32)
-        if residual.shape != self.action_space.shape:
-            raise InvalidInput(f"residual has shape {residual.shape}; this wrapper takes "
-                               f"{self.action_space.shape} (T_a * action_dim values)")
-        if not np.all(np.isfinite(residual)):
-            raise InvalidInput("the residual holds NaN or infinite values: check the RL "
-                               "policy's output (a diverged critic or actor)")
+        residual = checked_rl_action(residual, self.action_space, "residual",
+                                     "T_a * action_dim values")
         actions = corrected(self._base, residual.reshape(self._base.shape), self.scale,
                             self.low, self.high)
         rewards, terminated, truncated, info = execute_chunk(self.env, self.runner, actions)
