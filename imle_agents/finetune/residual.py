@@ -115,10 +115,8 @@ class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self.base.observation(obs, self._base), info
 
     def step(self, residual):
-        residual = np.asarray(residual, dtype=np.float32)
-        if residual.shape != self.action_space.shape:
-            raise InvalidInput(f"residual has shape {residual.shape}; this wrapper takes "
-                               f"{self.action_space.shape}")
+        residual = checked_rl_action(residual, self.action_space, "residual",
+                                     "one action's values")
         action = self.base.corrected(self._base, residual, self.scale)
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._obs = obs

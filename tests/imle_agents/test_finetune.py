@@ -204,6 +204,12 @@ def test_bad_input_is_refused_clearly():
         chunk_residual.step(np.full(chunk_residual.action_space.shape, np.nan, np.float32))
     with pytest.raises(InvalidInput, match="residual has shape"):
         chunk_residual.step(np.zeros(3, np.float32))
+    per_step = ResidualEnv(imle_gym.make("imle/PushT-v0"), agent)
+    per_step.reset(seed=0)
+    with pytest.raises(InvalidInput, match="NaN"):
+        per_step.step(np.full(per_step.action_space.shape, np.nan, np.float32))
+    with pytest.raises(InvalidInput, match="residual has shape"):
+        per_step.step(np.zeros(3, np.float32))
     codebook = CodebookSteeringEnv(imle_gym.make("imle/PushT-v0"), agent, n_latents=4)
     codebook.reset(seed=0)
     with pytest.raises(InvalidInput, match="outside 0..3"):
