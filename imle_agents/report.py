@@ -16,28 +16,6 @@ import numpy as np
 
 from imle_agents.evaluation import EvalResult, evaluate
 
-#: The CPU preset of the main job: a small UNet that trains well in minutes on 2 cores;
-#: bf16 candidates, and each matched latent reused for 4 visits (about 2.2x the steps
-#: in the same time on Push-T: docs/benchmarks.md). Image encoders at half width in
-#: bf16 (2.7x IMLE's pixel step, 4.6x Diffusion's: ``imle bench pixel-step``).
-CPU_PRESET = {"down_dims": (64, 128, 256), "learning_rate": 3e-4, "warmup_steps": 200,
-              "candidate_autocast": True, "candidate_reuse": 4, "image_width": 32,
-              "image_bf16": True}
-
-
-def cpu_preset(agent_class, reuse_latents: bool = True) -> dict:
-    """:data:`CPU_PRESET` restricted to the keys ``agent_class``'s config has (the
-    baselines have no ``candidate_autocast`` or ``candidate_reuse``). Suites that
-    compare methods at equal gradient steps pass ``reuse_latents=False``: every IMLE
-    step then matches afresh, as Algorithm 1 is written."""
-    from dataclasses import fields
-
-    known = {f.name for f in fields(agent_class.config_class)}
-    preset = {k: v for k, v in CPU_PRESET.items() if k in known}
-    if not reuse_latents and "candidate_reuse" in preset:
-        preset["candidate_reuse"] = 1
-    return preset
-
 
 def write_video(path: Path, clips: list[list[np.ndarray]], fps: int = 10) -> Path:
     """Tile up to four episodes side by side into one mp4 (short ones hold their end)."""
@@ -154,6 +132,7 @@ def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11
     """Train IMLEAgent on Push-T demos for ``minutes``, evaluate, and report to ``out``."""
     import imle_gym
     from imle_agents import IMLEAgent
+    from imle_agents.common.presets import cpu_preset
     from imle_gym import demos as demo_store
 
     out = Path(out)
@@ -168,8 +147,9 @@ def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11
                             env_id="imle/PushT-v0", env_kwargs={"obs_type": "state"})
     demos = demo_store.load(demos_path)
     env = imle_gym.make(demos.env_id, **demos.env_kwargs)
-    agent = IMLEAgent("MlpPolicy", env, seed=seed, **CPU_PRESET)
-    print(f"training IMLEAgent ({agent.n_parameters / 1e6:.1f} M parameters) for "
+    agent = IMLEAgent("MlpPolicy", env, seed=seed, **cpu_preset(IMLEAgent))
+    precision = "bf16 candidates" if agent.config.candidate_autocast else "float32"
+    print(f"training IMLEAgent ({agent.n_parameters / 1e6:.1f} M parameters, {precision}) for "
           f"{minutes:g} min on {len(demos)} demos ({demos.num_steps} steps)")
     start = time.perf_counter()
     agent.learn(demos, max_minutes=minutes, progress_bar=True, log_interval=100)

@@ -29,7 +29,8 @@ def add_parser(sub, parse_kwargs) -> None:
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
     p.add_argument("--preset", choices=["cpu", "paper"], default="cpu",
-                   help="cpu: small UNet (64/128/256), half-width bf16 image encoder; "
+                   help="cpu: small UNet (64/128/256), half-width image encoder, bf16 "
+                   "where the CPU computes it natively; "
                    "paper: UNet 256/512/1024, ResNet-18-GN")
     p.add_argument("--config", action="append", help="agent config key=value")
     p.add_argument("--seed", type=int, default=0)
@@ -89,7 +90,8 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
 
     import imle_gym
     from imle_agents.common.observations import default_policy
-    from imle_agents.report import cpu_preset, plot_training
+    from imle_agents.common.presets import cpu_preset
+    from imle_agents.report import plot_training
     from imle_gym import demos as demo_store
 
     cls = agent_class(args.agent)

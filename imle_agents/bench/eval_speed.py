@@ -27,7 +27,7 @@ def untrained_agent(env_id: str, env_kwargs: dict):
     import imle_gym
     from imle_agents import IMLEAgent
     from imle_agents.bench.speed import untrained
-    from imle_agents.report import cpu_preset
+    from imle_agents.common.presets import cpu_preset
 
     env = imle_gym.make(env_id, **env_kwargs)
     agent = untrained(IMLEAgent, env.observation_space, cpu_preset(IMLEAgent),

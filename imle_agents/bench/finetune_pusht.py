@@ -31,13 +31,14 @@ from pathlib import Path
 import imle_gym
 from imle_agents import DiffusionAgent, IMLEAgent
 from imle_agents.bench.common import machine, markdown_table, write_results
+from imle_agents.common.presets import cpu_has_native_bf16
 from imle_agents.evaluation import evaluate
 from imle_agents.finetune.train import finetune
 from imle_gym import demos as demo_store
 from imle_gym.demos.shipped import shipped_demos
 
 BC = {"down_dims": (32, 64, 128), "learning_rate": 3e-4, "warmup_steps": 200,
-      "candidate_autocast": True}
+      "candidate_autocast": cpu_has_native_bf16()}  # the BC agents of docs/finetune.md
 
 
 def bc(out: Path, n_demos: int, steps: int, seed: int = 0, diffusion: bool = False) -> dict:

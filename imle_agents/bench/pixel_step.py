@@ -24,7 +24,7 @@ STEP = """
 import json, time, numpy as np, torch
 import imle_gym
 from imle_agents import AGENTS
-from imle_agents.report import cpu_preset
+from imle_agents.common.presets import cpu_preset
 from imle_gym import demos as demo_store
 torch.manual_seed(0)
 demos = demo_store.load({demos!r}).render_obs("pixels_agent_pos")

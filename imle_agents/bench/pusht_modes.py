@@ -35,7 +35,7 @@ from imle_agents.bench.common import (
     markdown_table,
     write_results,
 )
-from imle_agents.report import cpu_preset
+from imle_agents.common.presets import cpu_preset
 from imle_gym.demos.shipped import shipped_demos
 from imle_gym.envs.pusht.physics import T_CENTER_OF_GRAVITY, pose_to_world
 from imle_gym.experts.pusht_expert import PushTExpert

@@ -33,7 +33,7 @@ from imle_agents.bench.common import (
     write_results,
 )
 from imle_agents.common.callbacks import EvalCallback
-from imle_agents.report import cpu_preset
+from imle_agents.common.presets import cpu_preset
 from imle_gym import demos as demo_store
 from imle_gym.demos.shipped import shipped_demos
 

@@ -1,7 +1,7 @@
 """Time of one training step: RS-IMLE's forms against each other and against DDPM and Flow.
 
     imle bench train-step [--down-dims 256,512,1024] [--batch 64] [--m 20]
-                          [--agent-dims 64,128,256] [--agent-steps-only]
+                          [--agent-dims 64,128,256] [--agent-steps-only] [--only fp32,Flow]
 
 Table 1 (the bare UNet, random data): "efficient" generates the m candidates without
 gradient and re-runs the generator on the selected latents; "reference" backpropagates
@@ -102,8 +102,10 @@ AGENT_VARIANTS = {
     "IMLE m=10, bf16": ("imle", {"candidate_autocast": True, "n_samples": 10}, 1, ""),
     "IMLE m=20, bf16, reuse 2": ("imle", {"candidate_autocast": True, "candidate_reuse": 2},
                                  2, ""),
-    "IMLE m=20, bf16, reuse 4 (CPU preset)": ("imle", {"candidate_autocast": True,
-                                                       "candidate_reuse": 4}, 4, ""),
+    "IMLE m=20, bf16, reuse 4 (CPU preset, native bf16)": ("imle", {"candidate_autocast": True,
+                                                                    "candidate_reuse": 4}, 4, ""),
+    "IMLE m=20, fp32, reuse 4 (CPU preset, no native bf16)": (
+        "imle", {"candidate_autocast": False, "candidate_reuse": 4}, 4, ""),
     "IMLE CPU preset, bf16 whole step": ("imle", {"candidate_autocast": True,
                                                   "candidate_reuse": 4}, 4, "bf16 step"),
     "IMLE CPU preset, torch.compile": ("imle", {"candidate_autocast": True,
@@ -112,10 +114,14 @@ AGENT_VARIANTS = {
 }
 
 
-def agent_steps(dims: tuple[int, ...], batch: int, repeats: int) -> tuple[str, dict]:
-    """Table 2: each variant's step through its agent's trainer, and its ratio to DDPM's."""
+def agent_steps(dims: tuple[int, ...], batch: int, repeats: int,
+                only: list[str] | None = None) -> tuple[str, dict]:
+    """Table 2: each variant's step through its agent's trainer, and its ratio to DDPM's
+    (always measured). ``only``: the variants whose names contain one of these strings."""
     data = {}
     for name, (kind, config, reuse, extra) in AGENT_VARIANTS.items():
+        if only and name != "DDPM (Diffusion)" and not any(o in name for o in only):
+            continue
         code = AGENT_STEP.format(kind=kind, config=config, dims=dims, batch=batch,
                                  reuse=reuse, repeats=repeats, extra=extra)
         data[name] = json.loads(run_python(code).strip().splitlines()[-1])
@@ -136,12 +142,15 @@ def main() -> None:
                         help="UNet of table 2 (default: the CPU preset's)")
     parser.add_argument("--agent-steps-only", action="store_true",
                         help="table 2 only (table 1's paper-size reference step takes minutes)")
+    parser.add_argument("--only", help="comma-separated: table 2's variants whose names "
+                        "contain one of these (DDPM always runs), e.g. 'fp32,Flow'")
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     dims = tuple(int(d) for d in args.down_dims.split(","))
     agent_dims = tuple(int(d) for d in args.agent_dims.split(","))
     if args.agent_steps_only:
-        table, data = agent_steps(agent_dims, args.batch, 3 * args.repeats)
+        only = args.only.split(",") if args.only else None
+        table, data = agent_steps(agent_dims, args.batch, 3 * args.repeats, only)
         write_results(Path(args.out), "train_step_agents", table,
                       {"machine": machine(), "agent_steps": data})
         return

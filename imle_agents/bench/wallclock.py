@@ -38,8 +38,8 @@ from imle_agents.bench.common import (
     parse_methods,
 )
 from imle_agents.bench.sample_efficiency import METHODS
+from imle_agents.common.presets import cpu_preset
 from imle_agents.evaluation import evaluate
-from imle_agents.report import cpu_preset
 from imle_gym import demos as demo_store
 from imle_gym.demos.shipped import shipped_demos
 
@@ -49,8 +49,12 @@ LABELS = {kind: label for label, kind in METHODS.items()}  # the suites' one nam
 
 
 def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: int,
-             episodes: int, device: str) -> dict:
-    """Train one agent for ``minutes`` of wall clock, then score it (not timed)."""
+             episodes: int, device: str, save_to: Path | None = None) -> dict:
+    """Train one agent for ``minutes`` of wall clock, then score it (not timed).
+
+    ``save_to``: also save the trained agent there (a zip ``imle eval`` and
+    ``imle finetune`` take), so that a long run is not trained twice.
+    """
     env = imle_gym.make(demos.env_id, **demos.env_kwargs)
     cls = AGENTS[kind]
     config = {**cpu_preset(cls), **config}  # recorded whole: the preset may change
@@ -59,6 +63,8 @@ def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: in
     start = time.perf_counter()
     agent.learn(demos, max_minutes=minutes, progress_bar=True, log_interval=500)
     trained = time.perf_counter() - start
+    if save_to is not None:
+        agent.save(save_to)
     result = evaluate(agent, n_episodes=episodes)
     return {"method": name, "agent": kind, "config": config, "minutes": minutes, "seed": seed,
             "train_seconds": trained, "gradient_steps": agent.num_steps,
@@ -127,6 +133,8 @@ def main() -> None:
     parser.add_argument("--resume", action="store_true",
                         help="keep the runs already saved in the output folder")
     parser.add_argument("--out", default="results/bench")
+    parser.add_argument("--save-agents", action="store_true",
+                        help="also save each trained agent as a zip beside its JSON")
     add_device_argument(parser)
     args = parser.parse_args()
     cfg = dict(QUICK if args.quick else FULL)
@@ -148,8 +156,9 @@ def main() -> None:
                 path = folder / f"{name}_{minutes:g}min_seed{seed}.json"
                 if path.exists():
                     continue
+                agent_zip = path.with_suffix(".zip") if args.save_agents else None
                 write_json(path, run_once(name, kind, config, demos, minutes, seed,
-                                          args.episodes, args.device))
+                                          args.episodes, args.device, agent_zip))
     summarise(folder, args.task, list(methods))
 
 

@@ -35,6 +35,7 @@ from imle_agents.common.config import AgentConfig
 from imle_agents.common.context import EnvContext, PolicyContext
 from imle_agents.common.ema import EMA
 from imle_agents.common.policy import ChunkPolicy, ChunkSampler, OneStepSampler
+from imle_agents.common.presets import warn_if_emulated_bf16
 from imle_agents.common.trainer import Trainer
 from imle_agents.version import __version__
 from imle_gym import spaces_json
@@ -206,6 +207,7 @@ class BaseAgent:
         steps; ``agent.eval_callback`` then holds the scores (``history``) and the best
         EMA weights (``best_state``, ``restore_best()``).
         """
+        warn_if_emulated_bf16(self.config, self.device, bool(self.policy.image_keys))
         run = self.trainer.setup_learn(demos, n_steps, n_epochs, callback, eval_env,
                                        eval_freq, n_eval_episodes, max_minutes)
         self.trainer.loop(run, progress_bar, log_interval)
