@@ -148,8 +148,10 @@ def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11
     demos = demo_store.load(demos_path)
     env = imle_gym.make(demos.env_id, **demos.env_kwargs)
     agent = IMLEAgent("MlpPolicy", env, seed=seed, **cpu_preset(IMLEAgent))
-    precision = "bf16 candidates" if agent.config.candidate_autocast else "float32"
-    print(f"training IMLEAgent ({agent.n_parameters / 1e6:.1f} M parameters, {precision}) for "
+    cfg = agent.config
+    precision = "bf16 candidates" if cfg.candidate_autocast else "float32"
+    print(f"training IMLEAgent ({agent.n_parameters / 1e6:.1f} M parameters, {precision}, "
+          f"m = {cfg.n_samples} candidates) for "
           f"{minutes:g} min on {len(demos)} demos ({demos.num_steps} steps)")
     start = time.perf_counter()
     agent.learn(demos, max_minutes=minutes, progress_bar=True, log_interval=100)

@@ -140,9 +140,9 @@ def plot(path: Path, xs, x_train, y_train, samples_by_method) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(samples_by_method), figsize=(4 * len(samples_by_method), 3.4),
-                             sharey=True)
+                             sharey=True, squeeze=False)
     grid = np.linspace(-1, 1, 200)
-    for ax, (name, samples) in zip(axes, samples_by_method.items()):
+    for ax, (name, samples) in zip(axes[0], samples_by_method.items()):
         ax.scatter(np.repeat(xs, samples.shape[1]), samples.ravel(), s=1, alpha=0.15,
                    color="tab:blue", label="generated")
         for sign in (1, -1):
@@ -151,8 +151,8 @@ def plot(path: Path, xs, x_train, y_train, samples_by_method) -> None:
         ax.set_title(name)
         ax.set_xlabel("x (observation)")
         ax.set_ylim(-1.6, 1.6)
-    axes[0].set_ylabel("y (action)")
-    axes[0].legend(loc="lower left", fontsize=7)
+    axes[0, 0].set_ylabel("y (action)")
+    axes[0, 0].legend(loc="lower left", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -5,8 +5,10 @@ bfloat16 pays only where the CPU computes it natively (AVX512-BF16 or AMX: recen
 Xeons and AMD Zen 4+). Elsewhere PyTorch emulates it in software: on an AMD EPYC Zen 2
 (AVX2) an IMLE step with bf16 candidates took 9.4 s against well under a second in
 float32 (docs/benchmarks.md). The preset therefore turns bf16 on only when
-:func:`cpu_has_native_bf16` says so; an explicit ``candidate_autocast`` or
-``image_bf16`` in a config still wins.
+:func:`cpu_has_native_bf16` says so, and on the other CPUs, where the float32 candidate
+pass costs about twice as much, draws m = 10 candidates instead of 20 (:data:`FLOAT32_CPU`;
+on that EPYC the main job scored 0.555 with m = 10 against 0.321 with m = 20, and the
+modes bench covers the same modes). Explicit config keys still win.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ CPU_PRESET = {"down_dims": (64, 128, 256), "learning_rate": 3e-4, "warmup_steps"
               "candidate_autocast": True, "candidate_reuse": 4, "image_width": 32,
               "image_bf16": True}
 BF16_KEYS = ("candidate_autocast", "image_bf16")
+#: What the preset changes on a CPU without native bf16: float32 throughout, and half the
+#: candidates, so that a fresh RS-IMLE match costs about what it costs in bf16.
+FLOAT32_CPU = {"candidate_autocast": False, "image_bf16": False, "n_samples": 10}
 
 
 @functools.cache
@@ -43,15 +48,16 @@ def cpu_preset(agent_class, reuse_latents: bool = True,
     baselines have no ``candidate_autocast`` or ``candidate_reuse``).
 
     ``reuse_latents=False``: every IMLE step matches afresh, as Algorithm 1 is written
-    (suites that compare methods at equal gradient steps). ``native_bf16``: whether to
-    keep the bf16 keys on (default: :func:`cpu_has_native_bf16`)."""
-    known = {f.name for f in fields(agent_class.config_class)}
-    preset = {k: v for k, v in CPU_PRESET.items() if k in known}
-    if not reuse_latents and "candidate_reuse" in preset:
-        preset["candidate_reuse"] = 1
+    (suites that compare methods at equal gradient steps). ``native_bf16``: whether the
+    CPU computes bf16 natively (default: :func:`cpu_has_native_bf16`); if not, the
+    preset takes :data:`FLOAT32_CPU`."""
+    preset = dict(CPU_PRESET)
     if not (cpu_has_native_bf16() if native_bf16 is None else native_bf16):
-        preset.update({k: False for k in BF16_KEYS if k in preset})
-    return preset
+        preset.update(FLOAT32_CPU)
+    if not reuse_latents:
+        preset["candidate_reuse"] = 1
+    known = {f.name for f in fields(agent_class.config_class)}
+    return {k: v for k, v in preset.items() if k in known}
 
 
 def warn_if_emulated_bf16(config, device: torch.device, has_images: bool) -> None:

@@ -39,3 +39,12 @@ def test_variants_run_on_every_seed_and_report_the_mean(tmp_path, monkeypatch):
         for key in ("modes_covered", "averaged", "w1"):
             assert data["results"][name][key] == np.mean([r[key] for r in per_seed])
     assert (tmp_path / "modes.png").exists() and "wide" in (tmp_path / "modes.md").read_text()
+
+
+def test_one_method_alone_runs_and_plots(tmp_path, monkeypatch):
+    argv = ["modes", "--steps", "3", "--seeds", "0", "--out", str(tmp_path),
+            "--methods", "m10=imle:n_samples=10"]
+    monkeypatch.setattr(sys, "argv", argv)
+    modes.main()
+    assert list(json.loads((tmp_path / "modes.json").read_text())["results"]) == ["m10"]
+    assert (tmp_path / "modes.png").exists()

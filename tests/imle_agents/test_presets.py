@@ -16,11 +16,16 @@ def test_the_preset_keeps_bf16_only_on_a_cpu_with_native_bf16():
     native = cpu_preset(IMLEAgent, native_bf16=True)
     emulated = cpu_preset(IMLEAgent, native_bf16=False)
     assert native["candidate_autocast"] and native["image_bf16"]
+    assert "n_samples" not in native  # the agent's default m (20)
     assert not emulated["candidate_autocast"] and not emulated["image_bf16"]
-    assert {k: v for k, v in native.items() if k not in presets.BF16_KEYS} == \
-        {k: v for k, v in emulated.items() if k not in presets.BF16_KEYS}
+    assert emulated["n_samples"] == 10  # float32 candidates cost twice: half as many
+    changed = set(presets.FLOAT32_CPU)
+    assert {k: v for k, v in native.items() if k not in changed} == \
+        {k: v for k, v in emulated.items() if k not in changed}
     assert cpu_preset(IMLEAgent, reuse_latents=False, native_bf16=True)["candidate_reuse"] == 1
-    assert "candidate_autocast" not in cpu_preset(DiffusionAgent, native_bf16=True)
+    for native_bf16 in (True, False):  # the baselines have no candidates
+        preset = cpu_preset(DiffusionAgent, native_bf16=native_bf16)
+        assert "candidate_autocast" not in preset and "n_samples" not in preset
 
 
 def test_the_default_follows_this_cpus_capability(monkeypatch):
