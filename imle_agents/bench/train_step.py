@@ -104,8 +104,10 @@ AGENT_VARIANTS = {
                                  2, ""),
     "IMLE m=20, bf16, reuse 4 (CPU preset, native bf16)": ("imle", {"candidate_autocast": True,
                                                                     "candidate_reuse": 4}, 4, ""),
-    "IMLE m=20, fp32, reuse 4 (CPU preset, no native bf16)": (
-        "imle", {"candidate_autocast": False, "candidate_reuse": 4}, 4, ""),
+    "IMLE m=20, fp32, reuse 4": ("imle", {"candidate_autocast": False, "candidate_reuse": 4},
+                                 4, ""),
+    "IMLE m=10, fp32, reuse 4 (CPU preset, no native bf16)": (
+        "imle", {"candidate_autocast": False, "n_samples": 10, "candidate_reuse": 4}, 4, ""),
     "IMLE CPU preset, bf16 whole step": ("imle", {"candidate_autocast": True,
                                                   "candidate_reuse": 4}, 4, "bf16 step"),
     "IMLE CPU preset, torch.compile": ("imle", {"candidate_autocast": True,
