@@ -116,14 +116,25 @@ AGENT_VARIANTS = {
 }
 
 
+def selected_variants(only: list[str] | None) -> dict:
+    """Table 2's variants whose names contain one of ``only`` (all for None), DDPM always
+    (the ratios' baseline); refuses an ``only`` that selects nothing else."""
+    if not only:
+        return AGENT_VARIANTS
+    chosen = {name: v for name, v in AGENT_VARIANTS.items()
+              if name == "DDPM (Diffusion)" or any(o in name for o in only)}
+    if len(chosen) == 1:
+        raise SystemExit(f"--only {','.join(only)} matches no variant; names: "
+                         + "; ".join(AGENT_VARIANTS))
+    return chosen
+
+
 def agent_steps(dims: tuple[int, ...], batch: int, repeats: int,
                 only: list[str] | None = None) -> tuple[str, dict]:
     """Table 2: each variant's step through its agent's trainer, and its ratio to DDPM's
-    (always measured). ``only``: the variants whose names contain one of these strings."""
+    (always measured). ``only``: see :func:`selected_variants`."""
     data = {}
-    for name, (kind, config, reuse, extra) in AGENT_VARIANTS.items():
-        if only and name != "DDPM (Diffusion)" and not any(o in name for o in only):
-            continue
+    for name, (kind, config, reuse, extra) in selected_variants(only).items():
         code = AGENT_STEP.format(kind=kind, config=config, dims=dims, batch=batch,
                                  reuse=reuse, repeats=repeats, extra=extra)
         data[name] = json.loads(run_python(code).strip().splitlines()[-1])
@@ -150,8 +161,9 @@ def main() -> None:
     args = parser.parse_args()
     dims = tuple(int(d) for d in args.down_dims.split(","))
     agent_dims = tuple(int(d) for d in args.agent_dims.split(","))
+    only = args.only.split(",") if args.only else None
+    selected_variants(only)  # refuse a bad --only before minutes of timing
     if args.agent_steps_only:
-        only = args.only.split(",") if args.only else None
         table, data = agent_steps(agent_dims, args.batch, 3 * args.repeats, only)
         write_results(Path(args.out), "train_step_agents", table,
                       {"machine": machine(), "agent_steps": data})
@@ -171,7 +183,8 @@ def main() -> None:
     table = markdown_table(["RS-IMLE step", "seconds", "speed-up", "peak extra memory (MB)"],
                            rows)
     table += f"\n\nUNet {dims}, batch {args.batch}, m = {args.m}, {data['machine']['cpu']}"
-    agent_table, data["agent_steps"] = agent_steps(agent_dims, args.batch, 3 * args.repeats)
+    agent_table, data["agent_steps"] = agent_steps(agent_dims, args.batch, 3 * args.repeats,
+                                                   only)
     write_results(Path(args.out), "train_step", table + "\n\n" + agent_table, data)
 
 

@@ -47,3 +47,4 @@ def test_training_in_emulated_bf16_warns_and_names_the_key_to_turn_off(monkeypat
         warn_if_emulated_bf16(agent.config, torch.device("cuda"), has_images=False)
         monkeypatch.setattr(presets, "cpu_has_native_bf16", lambda: True)
         warn_if_emulated_bf16(agent.config, torch.device("cpu"), has_images=True)
+
