@@ -9,11 +9,13 @@ for each observation. Two figures bound what it can gain:
   the ``n`` codebook latents of the executed actions (mean over steps and action
   dimensions), in action units and as a share of the action half-range: how far the
   latent can move the arm at all;
-- **choice**: on the test seeds (100000...), the score (maximum reward) of each fixed
-  codebook index held for a whole episode, of a uniform index per chunk (behaviour
-  cloning's own distribution), and of the zero latent; the best fixed index on average
+- **choice**: on the test seeds (100000...), the task figure of each fixed codebook
+  index held for a whole episode, of a uniform index per chunk (behaviour cloning's own
+  distribution), and of the zero latent; the best fixed index on average
   and the per-episode oracle over fixed indices are what a choice among them buys
-  without further skill.
+  without further skill. The task figure is what fine-tuning ranks its evaluations by
+  (``tracked_metric``): the score (maximum reward) on Push-T, the return on envs that
+  pay each event once (UR3's goals per episode, robomimic's success).
 
 Episodes run one at a time in the agent's env (``agent.env_id``, ``agent.env_kwargs``).
 """
@@ -30,7 +32,7 @@ import imle_gym
 from imle_agents.bench.common import machine, markdown_table, write_results
 from imle_agents.common.checkpoint import read_meta
 from imle_agents.common.registry import agent_class_named
-from imle_agents.finetune.latent import CodebookSteeringEnv
+from imle_agents.finetune.latent import CodebookSteeringEnv, tracked_metric
 from imle_agents.finetune.residual import half_range
 from imle_gym.errors import InvalidInput
 
@@ -39,9 +41,11 @@ SEED0 = 100_000
 
 def rollout(env: CodebookSteeringEnv, seed: int, pick, spreads: list | None = None) -> float:
     """One episode where ``pick(t)`` gives the codebook index of re-plan t (None: the
-    zero latent); returns its score. ``spreads`` collects the per-re-plan spread."""
+    zero latent); returns its task figure (``tracked_metric``: the score, or the return).
+    ``spreads`` collects the per-re-plan spread."""
     env.reset(seed=seed)
-    best, done, t = -np.inf, False, 0
+    by_return = tracked_metric(env.metadata) == "mean_return"
+    best, total, done, t = -np.inf, 0.0, False, 0
     while not done:
         if spreads is not None:
             spreads.append(chunk_spread(env))
@@ -49,7 +53,8 @@ def rollout(env: CodebookSteeringEnv, seed: int, pick, spreads: list | None = No
         z = np.zeros(env.codebook.shape[1], np.float32) if k is None else env.codebook[k]
         _, _, terminated, truncated, info = env.step_latent(z)
         best, done, t = max(best, *info["step_rewards"]), terminated or truncated, t + 1
-    return float(best)
+        total += sum(info["step_rewards"])
+    return float(total if by_return else best)
 
 
 @torch.no_grad()
@@ -84,7 +89,8 @@ def headroom(checkpoint: str, episodes: int = 10, n_latents: int = 32,
     spread = np.mean(spreads, axis=0)
     half = half_range(agent.action_space.low, agent.action_space.high)
     return {"checkpoint": checkpoint, "env_id": agent.env_id, "episodes": episodes,
-            "n_latents": n_latents, "spread": float(spread.mean()),
+            "n_latents": n_latents, "figure": tracked_metric(env.metadata),
+            "spread": float(spread.mean()),
             "spread_share_of_half_range": float((spread / half).mean()),
             "uniform_index": float(np.mean(uniform)), "zero_latent": float(np.mean(zero)),
             "mean_fixed_index": float(fixed.mean()),
@@ -102,12 +108,13 @@ def main() -> None:
     args = parser.parse_args()
     results = [headroom(c, args.episodes, args.n_latents, args.codebook_seed)
                for c in args.checkpoints]
-    rows = [[r["checkpoint"], f"{r['spread']:.3g} ({r['spread_share_of_half_range']:.1%})",
+    rows = [[r["checkpoint"], r["figure"],
+             f"{r['spread']:.3g} ({r['spread_share_of_half_range']:.1%})",
              f"{r['uniform_index']:.3f}", f"{r['zero_latent']:.3f}",
              f"{r['mean_fixed_index']:.3f}", f"{r['best_fixed_index']:.3f}",
              f"{r['oracle_fixed_index_per_episode']:.3f}"] for r in results]
-    table = markdown_table(["checkpoint", "spread (share of half-range)", "uniform index",
-                            "zero latent", "mean fixed index", "best fixed index",
+    table = markdown_table(["checkpoint", "task figure", "spread (share of half-range)",
+                            "uniform index", "zero latent", "mean fixed index", "best fixed index",
                             "per-episode best fixed index"], rows)
     table += (f"\n\n{args.episodes} test episodes from seed {SEED0}, {args.n_latents} "
               f"latents; {machine()['cpu']}, {machine()['date']}.")

@@ -25,9 +25,13 @@ def add_parser(sub) -> None:
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--latent-bound", type=float, default=1.5)
-    p.add_argument("--reward", choices=["progress", "delta", "sum"], default="progress",
-                   help="progress: gain in the episode's best reward; delta: change of the "
-                   "reward over the chunk (both x10); sum: the chunk's summed rewards")
+    p.add_argument("--reward", choices=["auto", "progress", "events", "delta", "sum"],
+                   default="auto",
+                   help="auto: progress where the step reward measures the state (Push-T), "
+                   "events where each event is paid once (UR3, Kitchen, robomimic); "
+                   "progress: gain in the episode's best reward; events: the chunk's summed "
+                   "rewards; delta: change of the reward over the chunk (these three x10); "
+                   "sum: the chunk's summed rewards")
     p.add_argument("--gamma", type=float, default=None,
                    help="discount per wrapper step (default 0.97 latent, 0.99 residual)")
     p.add_argument("--gradient-steps", type=int, default=2, help="SAC/TD3 updates per step")
@@ -45,6 +49,7 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    from imle_agents.finetune.latent import metric_of
     from imle_agents.finetune.train import finetune
 
     algo = args.algo or ("dqn" if args.method == "codebook" else "sac")
@@ -57,9 +62,11 @@ def run(args: argparse.Namespace) -> None:
                    codebook_seed=args.codebook_seed, n_step=args.n_step,
                    eval_deterministic=not args.eval_stochastic,
                    resume=args.resume)
-    best = max(log["points"], key=lambda p: p["score"])
-    print(f"behaviour cloning {log['bc_score']:.3f}; best {best['score']:.3f} after "
-          f"{best['env_steps']:,} env steps; {args.out}/best.zip, curve.png")
-    if best["score"] <= log["bc_score"]:  # best.zip is the best of the RL evaluations only
+    metric = metric_of(log)
+    best = max(log["points"], key=lambda p: p[metric])
+    print(f"behaviour cloning {metric} {log[f'bc_{metric}']:.3f}; best {best[metric]:.3f} "
+          f"after {best['env_steps']:,} env steps (success {best['success_rate']:.0%}); "
+          f"{args.out}/best.zip, curve.png")
+    if best[metric] <= log[f"bc_{metric}"]:  # best.zip: the best of the RL evaluations only
         print(f"no evaluation beat behaviour cloning: {args.checkpoint} stays the better "
               "policy (see docs/finetune.md for what limits the gain)")

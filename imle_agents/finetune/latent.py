@@ -21,7 +21,42 @@ from imle_agents.common.observations import internal_spaces
 from imle_agents.common.policy import BOX_KEY, ChunkPolicy
 from imle_gym.errors import InvalidInput
 
-REWARDS = ("sum", "progress", "delta")
+REWARDS = ("auto", "sum", "progress", "delta", "events")
+
+#: What ``reward="auto"`` becomes for an env's ``metadata["reward_kind"]``. "level": the
+#: step reward measures the state and is paid again every step (Push-T's coverage), so
+#: the gain in its best value is what an episode's score counts; "events": each event is
+#: paid once (UR3's goals, Kitchen's tasks, robomimic's success), so the sum counts them
+#: all, where "progress" would pay for the first goal only. Envs that say neither: "sum".
+AUTO_REWARD = {"level": "progress", "events": "events"}
+
+
+def reward_kind(env: gym.Env) -> str | None:
+    """The env's ``metadata["reward_kind"]`` ("level" or "events"; None if it says none)."""
+    return env.unwrapped.metadata.get("reward_kind")
+
+
+def resolve_reward(reward: str, env: gym.Env) -> str:
+    """``reward`` as it is, or for ``"auto"`` the kind that suits ``env`` (AUTO_REWARD)."""
+    if reward not in REWARDS:
+        raise InvalidInput(f"reward must be one of {REWARDS}, got {reward!r}")
+    return AUTO_REWARD.get(reward_kind(env), "sum") if reward == "auto" else reward
+
+
+#: What each evaluation records (and ``bc_<key>`` for the behaviour-cloning start).
+POINT_KEYS = ("score", "success_rate", "mean_return")
+
+
+def tracked_metric(metadata: dict) -> str:
+    """What a run ranks its evaluations by, from the env's ``metadata``: the mean return
+    where each event's reward is paid once (``reward_kind`` "events": UR3's goals per
+    episode, Kitchen's tasks, robomimic's success rate), else the score (the maximum
+    reward, Push-T's coverage). It is what ``reward="auto"`` pays for, divided by 10."""
+    return "mean_return" if metadata.get("reward_kind") == "events" else "score"
+
+
+def metric_of(log: dict) -> str:
+    return log.get("metric", "score")  # runs from before the metric was recorded: score
 
 
 def latent_codebook(n_latents: int, size: int, seed: int = 0) -> np.ndarray:
@@ -124,8 +159,9 @@ class ChunkReward:
     :class:`LatentSteeringEnv`'s ``reward``); call :meth:`reset` at each episode start."""
 
     def __init__(self, kind: str, scale: float = 10.0) -> None:
-        if kind not in REWARDS:
-            raise InvalidInput(f"reward must be one of {REWARDS}, got {kind!r}")
+        if kind not in REWARDS or kind == "auto":
+            raise InvalidInput(f"reward must be one of {REWARDS[1:]} (resolve 'auto' with "
+                               f"resolve_reward first), got {kind!r}")
         self.kind, self.scale = kind, scale
         self.reset()
 
@@ -136,6 +172,8 @@ class ChunkReward:
         best = max(self.best, *rewards)
         if self.kind == "sum":
             reward = float(sum(rewards))
+        elif self.kind == "events":
+            reward = self.scale * float(sum(rewards))
         elif self.kind == "progress":
             reward = self.scale * (best - self.best)
         else:
@@ -177,7 +215,9 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param env: the env the agent was trained for (same spaces).
     :param agent: a trained agent of this package (IMLE, Flow; Diffusion via DDIM).
     :param latent_bound: the action space is ``Box(-b, b, (T_p * A,))`` (DSRL: 1.5).
-    :param reward: ``"sum"``: the chunk's summed step rewards; ``"progress"``:
+    :param reward: ``"auto"``: the kind the env's ``metadata["reward_kind"]`` asks for
+        (:data:`AUTO_REWARD`); ``"sum"``: the chunk's summed step rewards; ``"events"``:
+        ``progress_scale`` times that sum; ``"progress"``:
         ``progress_scale`` times the gain in the episode's best step reward, so an
         episode's return is its score (the maximum reward) times the scale;
         ``"delta"``: ``progress_scale`` times the change of the step reward over the
@@ -190,14 +230,14 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     their number; a termination or truncation inside the chunk ends the step there.
     """
 
-    def __init__(self, env: gym.Env, agent, latent_bound: float = 1.5, reward: str = "sum",
+    def __init__(self, env: gym.Env, agent, latent_bound: float = 1.5, reward: str = "auto",
                  progress_scale: float = 10.0, ddim_steps: int = 10) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, agent=agent, latent_bound=latent_bound,
                                                  reward=reward, progress_scale=progress_scale,
                                                  ddim_steps=ddim_steps)
         gym.Wrapper.__init__(self, env)
         check_spaces(env, agent)
-        self.reward = ChunkReward(reward, progress_scale)
+        self.reward = ChunkReward(resolve_reward(reward, env), progress_scale)
         if not latent_bound > 0:
             raise InvalidInput(f"latent_bound must be positive, got {latent_bound}")
         self.runner = ChunkRunner(agent, ddim_steps)
@@ -240,7 +280,7 @@ class CodebookSteeringEnv(LatentSteeringEnv):
     """
 
     def __init__(self, env: gym.Env, agent, n_latents: int = 32, codebook_seed: int = 0,
-                 reward: str = "sum", progress_scale: float = 10.0,
+                 reward: str = "auto", progress_scale: float = 10.0,
                  ddim_steps: int = 10) -> None:
         gym.utils.RecordConstructorArgs.__init__(  # first: the parent's record is not this
             self, agent=agent, n_latents=n_latents, codebook_seed=codebook_seed,

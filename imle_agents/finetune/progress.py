@@ -11,6 +11,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
+from imle_agents.finetune.latent import POINT_KEYS, metric_of
+
 
 class EvalEveryEnvSteps(BaseCallback):
     """Counts env steps (``info["env_steps"]`` per chunk, else 1) and evaluates."""
@@ -55,12 +57,14 @@ class EvalEveryEnvSteps(BaseCallback):
         steered = self.steered()
         result = evaluate(steered, n_episodes=self.eval_episodes, deterministic=self.deterministic,
                           progress_bar=False)
-        points = self.log["points"]
-        best = max((p["score"] for p in points), default=-1.0)
-        points.append({"env_steps": self.env_steps, "score": result.score,
-                       "success_rate": result.success_rate})
-        self.bar.set_postfix(score=f"{result.score:.3f}", bc=f"{self.log['bc_score']:.3f}")
-        if result.score > best:
+        points, metric = self.log["points"], metric_of(self.log)
+        best = max((p[metric] for p in points), default=-np.inf)
+        point = {key: value for key, value in result.as_dict().items() if key in POINT_KEYS}
+        points.append({"env_steps": self.env_steps, **point})
+        self.bar.set_postfix({metric: f"{point[metric]:.3f}",
+                              "bc": f"{self.log[f'bc_{metric}']:.3f}",
+                              "success": f"{point['success_rate']:.0%}"})
+        if point[metric] > best:
             steered.save(self.out / "best.zip")
         self.write()
 
@@ -83,12 +87,13 @@ def plot_curve(path: Path, log: dict, method: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    metric = metric_of(log)
     steps = [p["env_steps"] for p in log["points"]]
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(steps, [p["score"] for p in log["points"]], "o-", label=f"{method} steering")
-    ax.axhline(log["bc_score"], color="grey", ls="--", label="behaviour cloning (start)")
+    ax.plot(steps, [p[metric] for p in log["points"]], "o-", label=f"{method} steering")
+    ax.axhline(log[f"bc_{metric}"], color="grey", ls="--", label="behaviour cloning (start)")
     ax.set_xlabel("env steps (primitive steps of the env)")
-    ax.set_ylabel("score on the test seeds")
+    ax.set_ylabel(f"{metric.replace('_', ' ')} on the test seeds")
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -26,6 +26,7 @@ from imle_agents.finetune.latent import (
     checked_rl_action,
     execute_chunk,
     frozen_policy,
+    resolve_reward,
 )
 from imle_gym.errors import InvalidInput
 
@@ -138,7 +139,7 @@ class ChunkResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``info["executed_actions"]`` holds the corrected actions that were executed.
     """
 
-    def __init__(self, env: gym.Env, agent, scale: float = 0.1, reward: str = "sum",
+    def __init__(self, env: gym.Env, agent, scale: float = 0.1, reward: str = "auto",
                  progress_scale: float = 10.0, ddim_steps: int = 10) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, agent=agent, scale=scale,
                                                  reward=reward, progress_scale=progress_scale,
@@ -148,7 +149,7 @@ class ChunkResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not 0 < scale <= 1:
             raise InvalidInput(f"scale must be in (0, 1], got {scale}")
         self.runner = ChunkRunner(agent, ddim_steps)
-        self.reward, self.scale = ChunkReward(reward, progress_scale), scale
+        self.reward, self.scale = ChunkReward(resolve_reward(reward, env), progress_scale), scale
         self.low, self.high = agent.action_space.low, agent.action_space.high
         size = self.runner.t_a * int(agent.action_space.shape[0])
         self.action_space = spaces.Box(-1.0, 1.0, (size,), np.float32)

@@ -15,7 +15,12 @@ import numpy as np
 from gymnasium import spaces
 
 import imle_gym
-from imle_agents.finetune.latent import CodebookSteeringEnv, LatentSteeringEnv
+from imle_agents.finetune.latent import (
+    POINT_KEYS,
+    CodebookSteeringEnv,
+    LatentSteeringEnv,
+    tracked_metric,
+)
 from imle_agents.finetune.residual import ChunkResidualEnv, ResidualEnv
 from imle_agents.finetune.steered import ALGORITHMS_FOR, METHODS, sb3_algorithms
 from imle_gym.errors import InvalidInput
@@ -53,7 +58,7 @@ def make_env_fn(checkpoint: str, method: str, seed: int, worker: bool = False,
     return make
 
 
-def wrap(env, agent, method: str, latent_bound: float = 1.5, reward: str = "progress",
+def wrap(env, agent, method: str, latent_bound: float = 1.5, reward: str = "auto",
          scale: float = 0.1, ddim_steps: int = 10, n_latents: int = 32,
          codebook_seed: int = 0):
     if method == "latent":
@@ -99,7 +104,7 @@ def warm_start(model, vec_env, n_steps: int, method: str, latent_bound: float,
 def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
              algo: str = "sac", env_steps: int = 200_000, n_envs: int = 1,
              eval_freq: int = 20_000, eval_episodes: int = 50, seed: int = 0,
-             latent_bound: float = 1.5, reward: str = "progress", gamma: float | None = None,
+             latent_bound: float = 1.5, reward: str = "auto", gamma: float | None = None,
              gradient_steps: int = 2, warm_start_steps: int = 2_000, scale: float = 0.1,
              n_latents: int = 32, codebook_seed: int = 0, n_step: int = 1,
              eval_deterministic: bool = True, resume: bool = False,
@@ -169,8 +174,12 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
         if algo in ("sac", "td3", "dqn") and warm_start_steps:
             done_steps += warm_start(model, vec_env, warm_start_steps, method, latent_bound,
                                      seed)
+    if "metric" not in log:  # a resumed run from before metrics were recorded: the score
+        log["metric"] = "score" if log["points"] else \
+            tracked_metric(vec_env.get_attr("metadata", [0])[0])
     if log["bc_score"] is None:
-        log["bc_score"] = evaluate(agent, n_episodes=eval_episodes, progress_bar=False).score
+        bc = evaluate(agent, n_episodes=eval_episodes, progress_bar=False).as_dict()
+        log.update({f"bc_{key}": bc[key] for key in POINT_KEYS})
     log["eval_deterministic"] = eval_deterministic
     callback = EvalEveryEnvSteps(agent, method, out, log, eval_freq, eval_episodes,
                                  done_steps, env_steps, kwargs, progress_bar,

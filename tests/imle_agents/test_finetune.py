@@ -147,6 +147,57 @@ def test_the_chunk_rewards_pay_the_sum_the_gain_in_the_best_or_the_change():
     assert paid["delta"] == pytest.approx([4.0, 0.5])  # 0 -> 0.4 -> 0.45: the final 4.5
 
 
+class PaysEachGoalOnce(EndsAtThirdStep):
+    """UR3's kind of reward: 1 on the step a goal is reached (steps 1 and 3), else 0."""
+
+    metadata = {"render_modes": [], "reward_kind": "events"}
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = super().step(action)
+        return obs, float(self.t in (1, 3)), terminated, truncated, info
+
+
+def test_the_auto_reward_pays_every_goal_where_the_env_pays_each_event_once():
+    from imle_agents.finetune.latent import ChunkReward, resolve_reward
+
+    # progress would pay the first goal only: the best step reward stays 1
+    assert ChunkReward("progress")([1.0, 0.0, 1.0]) == 10.0
+    assert ChunkReward("events")([1.0, 0.0, 1.0]) == 20.0
+    assert resolve_reward("auto", imle_gym.make("imle/PushT-v0")) == "progress"
+    assert resolve_reward("auto", PaysEachGoalOnce()) == "events"
+    assert resolve_reward("auto", EndsAtThirdStep()) == "sum"  # an env that says nothing
+    assert resolve_reward("delta", PaysEachGoalOnce()) == "delta"  # explicit wins
+    env = LatentSteeringEnv(PaysEachGoalOnce(), IMLEAgent.load(CKPT, device="cpu"))
+    env.reset(seed=0)
+    assert env.step(np.zeros(env.action_space.shape, np.float32))[1] == 20.0
+    with pytest.raises(InvalidInput, match="reward must be one of"):
+        resolve_reward("goals", PaysEachGoalOnce())
+
+
+def test_every_env_of_the_pack_says_what_kind_of_reward_it_pays():
+    from gymnasium.envs.registration import load_env_creator
+
+    from imle_agents.finetune.latent import tracked_metric
+
+    kinds = {env_id: load_env_creator(entry).metadata.get("reward_kind")
+             for env_id, (entry, *_rest) in imle_gym.ENVS.items()
+             if env_id != "imle/RealRobot-v0" and _importable(entry)}
+    assert kinds["imle/PushT-v0"] == "level"
+    assert all(kind in ("level", "events") for kind in kinds.values()), kinds
+    assert tracked_metric({"reward_kind": "events"}) == "mean_return"  # UR3: goals/episode
+    assert tracked_metric(imle_gym.make("imle/PushT-v0").metadata) == "score"
+
+
+def _importable(entry_point: str) -> bool:
+    import importlib
+
+    try:
+        importlib.import_module(entry_point.split(":")[0])
+    except ImportError:  # an extra that is not installed (robosuite in the main venv)
+        return False
+    return True
+
+
 def test_the_chunk_residual_moves_the_zero_latent_chunk_by_the_bounded_correction():
     agent = IMLEAgent.load(CKPT, device="cpu")
     env = ChunkResidualEnv(imle_gym.make("imle/PushT-v0"), agent, scale=0.1)
@@ -235,8 +286,10 @@ def test_finetune_command_runs_evaluates_and_resumes(tmp_path, capsys):
     for name in ("best.zip", "last.zip", "curve.png", "curve.json"):
         assert (tmp_path / "ft" / name).exists()
     log = json.loads((tmp_path / "ft/curve.json").read_text())
+    assert log["metric"] == "score"  # Push-T: the score is what its reward pays for
     best = max(p["score"] for p in log["points"])  # best.zip: the best RL evaluation only
     assert ("no evaluation beat behaviour cloning" in out) == (best <= log["bc_score"])
+    assert {"success_rate", "mean_return"} <= set(log["points"][0]) and "bc_mean_return" in log
     main([*args[:5], "800", *args[6:], "--resume"])
     steps = [p["env_steps"] for p in json.loads((tmp_path / "ft/curve.json").read_text())
              ["points"]]
@@ -280,3 +333,13 @@ def test_the_headroom_bench_refuses_a_steered_checkpoint(tmp_path):
     path = SteeredAgent(agent, model).save(tmp_path / "steered.zip")
     with pytest.raises(InvalidInput, match="measure the agent it steers"):
         headroom(str(path))
+
+
+def test_the_headroom_bench_counts_every_goal_where_the_env_pays_each_event_once():
+    from imle_agents.bench.steering_headroom import rollout
+
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    events = CodebookSteeringEnv(PaysEachGoalOnce(), agent, n_latents=4)
+    assert rollout(events, 0, lambda t: 0) == 2.0  # the return: two goals
+    level = CodebookSteeringEnv(EndsAtThirdStep(), agent, n_latents=4)
+    assert rollout(level, 0, lambda t: None) == 1.0  # the score: the maximum reward

@@ -79,7 +79,10 @@ class KitchenEnv(gym.Env):
     - v0: first release.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 12}
+    #: reward_kind "events": each event's reward is paid once, on the step it happens
+    #: (RL fine-tuning's reward="auto" reads it: imle_agents/finetune/latent.py)
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 12,
+                "reward_kind": "events"}
 
     def __init__(self, obs_type: str = "state", tasks=DEFAULT_TASKS, goal_in_obs: bool = False,
                  start_noise: float = 0.0, render_mode: str | None = None,

@@ -75,7 +75,10 @@ class PushTEnv(gym.Env):
     - v0: first release. Walls are thick boxes (inner faces as the original's segments).
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": physics.CONTROL_HZ}
+    #: reward_kind "level": the step reward is a measure of the state, paid again every step
+    #: (RL fine-tuning's reward="auto" reads it: imle_agents/finetune/latent.py)
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": physics.CONTROL_HZ,
+                "reward_kind": "level"}
 
     def __init__(
         self,

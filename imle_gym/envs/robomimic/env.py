@@ -91,7 +91,10 @@ class RobomimicEnv(gym.Env):
     (robomimic files store one per demo).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    #: reward_kind "events": each event's reward is paid once, on the step it happens
+    #: (RL fine-tuning's reward="auto" reads it: imle_agents/finetune/latent.py)
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20,
+                "reward_kind": "events"}
 
     def __init__(self, task: str, obs_type: str = "state", render_mode: str | None = None,
                  camera_size: int = 84, render_size: int = 256,

@@ -80,7 +80,10 @@ class UR3BlockPushEnv(gym.Env):
     - v0: first release.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+    #: reward_kind "events": each event's reward is paid once, on the step it happens
+    #: (RL fine-tuning's reward="auto" reads it: imle_agents/finetune/latent.py)
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ,
+                "reward_kind": "events"}
 
     def __init__(self, obs_type: str = "state", render_mode: str | None = None,
                  render_size: int = 256, obs_size: int = 96,
