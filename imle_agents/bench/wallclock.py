@@ -96,15 +96,21 @@ def summarise(folder: Path, task: str, methods: list[str]) -> None:
             score = sum(r["score"] for r in here) / len(here)
             success = sum(r["success_rate"] for r in here) / len(here)
             steps = sum(r["gradient_steps"] for r in here) / len(here)
-            row.append(f"{score:.3f} ({success:.0%}, {steps:,.0f} steps)")
-            curve.append((m, score))
+            if task == "ur3":  # its score only says whether one goal was reached
+                goals = sum(r.get("mean_return", float("nan")) for r in here) / len(here)
+                row.append(f"{success:.0%} ({goals:.2f} goals, {steps:,.0f} steps)")
+            else:
+                row.append(f"{score:.3f} ({success:.0%}, {steps:,.0f} steps)")
+            curve.append((m, success if task == "ur3" else score))
         rows.append(row)
         curves[name] = curve
     header = ["method", *[f"{m:g} min" for m in minutes]]
     table = markdown_table(header, rows)
     seeds = sorted({r["seed"] for r in runs})
-    table += (f"\n\n{task}: score on {runs[0]['episodes'] if runs else 0} test episodes "
-              f"(success, gradient steps), mean over seeds {seeds}; "
+    what = ("both-blocks success (goals per episode" if task == "ur3" else
+            "score (success")
+    table += (f"\n\n{task}: {what}, gradient steps) on {runs[0]['episodes'] if runs else 0} "
+              f"test episodes, mean over seeds {seeds}; "
               f"{runs[0]['machine']['cpu'] if runs else ''}")
     (folder.parent / f"wallclock_{task}.md").write_text(table + "\n")
     print(table)
@@ -117,9 +123,10 @@ def summarise(folder: Path, task: str, methods: list[str]) -> None:
     for name, curve in curves.items():
         if curve:
             ax.plot(*zip(*curve), marker="o", label=LABELS.get(name, name))
-    ax.set_title(f"{task}: score after a training time budget")
+    figure = "both-blocks success" if task == "ur3" else "test score"
+    ax.set_title(f"{task}: {figure} after a training time budget")
     finish_plot(fig, ax, folder.parent / f"wallclock_{task}.png", "training minutes",
-                "test score", (0, 1), 8, 120)
+                figure, (0, 1), 8, 120)
 
 
 def main() -> None:

@@ -50,3 +50,16 @@ def test_saved_runs_need_resume_and_are_kept(tmp_path, monkeypatch):
     assert saved["score"] == 0.25
     table = (tmp_path / "wallclock_pusht.md").read_text()
     assert "0.250" in table and (tmp_path / "wallclock_pusht.png").exists()
+
+
+def test_the_ur3_table_leads_with_both_blocks_success_and_goals_per_episode(tmp_path):
+    folder = tmp_path / "wallclock_ur3"
+    folder.mkdir()
+    saved_run(folder, "imle", 10.0, 0, 0.64)  # UR3's score: one goal reached at least
+    record = json.loads((folder / "imle_10min_seed0.json").read_text())
+    record.update(success_rate=0.34, mean_return=0.98)
+    wallclock.write_json(folder / "imle_10min_seed0.json", record)
+    wallclock.summarise(folder, "ur3", ["imle"])
+    table = (tmp_path / "wallclock_ur3.md").read_text()
+    assert "34% (0.98 goals, 100 steps)" in table and "both-blocks success" in table
+    assert "0.640" not in table
