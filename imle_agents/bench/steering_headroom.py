@@ -39,12 +39,15 @@ from imle_gym.errors import InvalidInput
 SEED0 = 100_000
 
 
-def rollout(env: CodebookSteeringEnv, seed: int, pick, spreads: list | None = None) -> float:
+def rollout(env: CodebookSteeringEnv, seed: int, pick, spreads: list | None = None,
+            by_return: bool | None = None) -> float:
     """One episode where ``pick(t)`` gives the codebook index of re-plan t (None: the
     zero latent); returns its task figure (``tracked_metric``: the score, or the return).
-    ``spreads`` collects the per-re-plan spread."""
+    ``spreads`` collects the per-re-plan spread; ``by_return`` (default: from the env's
+    metadata) says which figure, so a caller of many rollouts decides it once."""
     env.reset(seed=seed)
-    by_return = tracked_metric(env.metadata) == "mean_return"
+    if by_return is None:
+        by_return = tracked_metric(env.metadata) == "mean_return"
     best, total, done, t = -np.inf, 0.0, False, 0
     while not done:
         if spreads is not None:
@@ -78,18 +81,21 @@ def headroom(checkpoint: str, episodes: int = 10, n_latents: int = 32,
     agent = agent_class_named(agent_class).load(checkpoint, device="cpu")
     env = CodebookSteeringEnv(imle_gym.make(agent.env_id, **agent.env_kwargs), agent,
                               n_latents=n_latents, codebook_seed=codebook_seed)
+    figure = tracked_metric(env.metadata)
+    by_return = figure == "mean_return"
     rng = np.random.default_rng(codebook_seed)
     seeds = [SEED0 + e for e in range(episodes)]
     spreads: list[np.ndarray] = []
-    uniform = [rollout(env, s, lambda t: int(rng.integers(n_latents)), spreads)
+    uniform = [rollout(env, s, lambda t: int(rng.integers(n_latents)), spreads, by_return)
                for s in seeds]
-    zero = [rollout(env, s, lambda t: None) for s in seeds]
-    fixed = np.array([[rollout(env, s, lambda t, k=k: k) for k in range(n_latents)]
+    zero = [rollout(env, s, lambda t: None, by_return=by_return) for s in seeds]
+    fixed = np.array([[rollout(env, s, lambda t, k=k: k, by_return=by_return)
+                       for k in range(n_latents)]
                       for s in seeds])  # (episodes, n_latents)
     spread = np.mean(spreads, axis=0)
     half = half_range(agent.action_space.low, agent.action_space.high)
     return {"checkpoint": checkpoint, "env_id": agent.env_id, "episodes": episodes,
-            "n_latents": n_latents, "figure": tracked_metric(env.metadata),
+            "n_latents": n_latents, "figure": figure,
             "spread": float(spread.mean()),
             "spread_share_of_half_range": float((spread / half).mean()),
             "uniform_index": float(np.mean(uniform)), "zero_latent": float(np.mean(zero)),
