@@ -81,27 +81,41 @@ class ScriptedPointer(MouseTeleop):
         super().reset(seed)
         self.i = 0
         self.window = self.pygame.display.get_wm_info()["window"]
+        # A button pressed before the window is mapped and under the pointer goes to the
+        # root window and is lost: wait until SDL sees the pointer inside the window.
+        pg = self.pygame
+        xdo("mousemove", "--window", self.window, "--sync", 1, 1)
+        self._wait(lambda: pg.mouse.get_focused() and pg.mouse.get_pos() == (1, 1))
+        self.last = None
 
     def act(self, obs):
         if self.i == len(self.PATH):
             xdo("key", "--window", self.window, "Escape")
             return self._until(lambda action: action is None)
         x, y = self.PATH[self.i]  # distinct points: --sync waits for the pointer to move
+        held = self.i < self.RELEASE_AT
         if self.i == self.RELEASE_AT:
             xdo("mouseup", 1)
         xdo("mousemove", "--window", self.window, "--sync", x, y)
         if self.i == 0:
             xdo("mousedown", 1)
         self.i += 1
+        pg = self.pygame
         return self._until(lambda action: action is not None and (
-            not self.pygame.mouse.get_pressed()[0] or self.pygame.mouse.get_pos() == (x, y)))
+            pg.mouse.get_pressed()[0] == held and pg.mouse.get_pos() == (x, y)))
 
     def _until(self, ready):
-        # X events reach SDL asynchronously: act again until they have arrived.
-        for _ in range(400):
-            action = MouseTeleop.act(self, None)
-            if ready(action):
-                return action
+        # X events reach SDL asynchronously: act again until the button and the pointer
+        # are where the script put them (the last act() then read exactly that state).
+        box = []
+        self._wait(lambda: ready(box.append(MouseTeleop.act(self, None)) or box[-1]))
+        return box[-1]
+
+    def _wait(self, ready):
+        for _ in range(2000):
+            self.pygame.event.pump()
+            if ready():
+                return
             self.pygame.time.wait(5)
         raise RuntimeError("the pointer event never arrived")
 
