@@ -40,12 +40,18 @@ from imle_agents.bench.common import (
 from imle_agents.bench.sample_efficiency import METHODS
 from imle_agents.common.presets import cpu_preset
 from imle_agents.evaluation import evaluate
+from imle_agents.finetune.latent import tracked_metric
 from imle_gym import demos as demo_store
 from imle_gym.demos.shipped import shipped_demos
+from imle_gym.demos.store import read_meta
 
 QUICK = {"minutes": [10.0, 20.0], "seeds": [0]}
 FULL = {"minutes": [5.0, 10.0, 20.0, 40.0, 80.0], "seeds": [0, 1]}
 LABELS = {kind: label for label, kind in METHODS.items()}  # the suites' one naming
+TASKS = ("pusht", "ur3")
+#: How the tables name an event task's success and its events (counts_events).
+SUCCESS = {"ur3": "both-blocks success"}
+EVENTS = {"ur3": "goals"}
 
 
 def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: int,
@@ -79,8 +85,22 @@ def write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def counts_events(task: str) -> bool:
+    """Whether the task's env pays each event once (``metadata["reward_kind"]`` "events",
+    as UR3 does per goal): its score (the maximum reward) then only says whether one event
+    happened, so the suite reads it by success and by return (events per episode)."""
+    env_id = read_meta(shipped_demos(task))["env_name"]
+    env = imle_gym.make(env_id)
+    try:
+        return tracked_metric(env.metadata) == "mean_return"
+    finally:
+        env.close()
+
+
 def summarise(folder: Path, task: str, methods: list[str]) -> None:
     """Table and plot of every saved run in ``folder`` (mean over seeds)."""
+    events = counts_events(task)
+    success_name, event_name = SUCCESS.get(task, "success"), EVENTS.get(task, "events")
     runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*min_seed*.json"))]
     minutes = sorted({r["minutes"] for r in runs})
     names = [m for m in methods if any(r["method"] == m for r in runs)]
@@ -96,19 +116,18 @@ def summarise(folder: Path, task: str, methods: list[str]) -> None:
             score = sum(r["score"] for r in here) / len(here)
             success = sum(r["success_rate"] for r in here) / len(here)
             steps = sum(r["gradient_steps"] for r in here) / len(here)
-            if task == "ur3":  # its score only says whether one goal was reached
+            if events:
                 goals = sum(r.get("mean_return", float("nan")) for r in here) / len(here)
-                row.append(f"{success:.0%} ({goals:.2f} goals, {steps:,.0f} steps)")
+                row.append(f"{success:.0%} ({goals:.2f} {event_name}, {steps:,.0f} steps)")
             else:
                 row.append(f"{score:.3f} ({success:.0%}, {steps:,.0f} steps)")
-            curve.append((m, success if task == "ur3" else score))
+            curve.append((m, success if events else score))
         rows.append(row)
         curves[name] = curve
     header = ["method", *[f"{m:g} min" for m in minutes]]
     table = markdown_table(header, rows)
     seeds = sorted({r["seed"] for r in runs})
-    what = ("both-blocks success (goals per episode" if task == "ur3" else
-            "score (success")
+    what = f"{success_name} ({event_name} per episode" if events else "score (success"
     table += (f"\n\n{task}: {what}, gradient steps) on {runs[0]['episodes'] if runs else 0} "
               f"test episodes, mean over seeds {seeds}; "
               f"{runs[0]['machine']['cpu'] if runs else ''}")
@@ -123,7 +142,7 @@ def summarise(folder: Path, task: str, methods: list[str]) -> None:
     for name, curve in curves.items():
         if curve:
             ax.plot(*zip(*curve), marker="o", label=LABELS.get(name, name))
-    figure = "both-blocks success" if task == "ur3" else "test score"
+    figure = success_name if events else "test score"
     ax.set_title(f"{task}: {figure} after a training time budget")
     finish_plot(fig, ax, folder.parent / f"wallclock_{task}.png", "training minutes",
                 figure, (0, 1), 8, 120)
@@ -132,7 +151,7 @@ def summarise(folder: Path, task: str, methods: list[str]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="1 seed, 10 and 20 minutes")
-    parser.add_argument("--task", choices=["pusht", "ur3"], default="pusht")
+    parser.add_argument("--task", choices=TASKS, default="pusht")
     parser.add_argument("--methods", default="imle,diffusion,flow")
     parser.add_argument("--minutes", help="comma-separated training budgets")
     parser.add_argument("--seeds", help="comma-separated training seeds")
