@@ -41,7 +41,8 @@ def cmd_collect(args: argparse.Namespace) -> None:
     if out.exists() and not args.overwrite:
         raise SystemExit(f"{out} exists; pass --overwrite to replace it")
     episodes = list(collect(args.env, args.n, seed=args.seed, env_kwargs=env_kwargs,
-                            only_success=not args.keep_failures, workers=args.workers))
+                            only_success=not args.keep_failures, workers=args.workers,
+                            action_noise=args.action_noise))
     valid = random_valid_indices(len(episodes), args.valid_fraction, seed=args.seed)
     names = [f"demo_{i}" for i in range(len(episodes))]
     masks = {"train": [n for i, n in enumerate(names) if i not in valid],
@@ -267,6 +268,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env-kwarg", action="append", help="extra env kwarg key=value")
     p.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     p.add_argument("--keep-failures", action="store_true", help="also record failed episodes")
+    p.add_argument("--action-noise", type=float, default=0.0, metavar="STD",
+                   help="DART: execute the expert's action plus Gaussian noise of this std "
+                   "(action units: metres on UR3), label with the clean action, so the "
+                   "demos show recoveries (UR3: 0.01 lifted IMLE's success; docs/datasets.md)")
     p.add_argument("--valid-fraction", type=float, default=0.1)
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_collect)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -147,8 +148,7 @@ class DemoDataset(Sequence):
                     rendering.CACHE.put(key, rendered)
                 obs = {**ep.obs, **{k: v for k, v in rendered.items()
                                     if k not in ep.obs or v.ndim == 4}}
-                episodes.append(Episode(ep.actions, obs, ep.rewards, ep.dones, ep.states,
-                                        ep.attrs, ep.name))
+                episodes.append(dataclasses.replace(ep, obs=obs, next_obs=None))
         finally:
             env.close()
         return self._replace(episodes)
@@ -252,8 +252,7 @@ def _only(episode: Episode, keys: Sequence[str]) -> Episode:
     def pick(obs):
         return None if obs is None else {k: obs[k] for k in keys if k in obs}
 
-    return Episode(episode.actions, pick(episode.obs), episode.rewards, episode.dones,
-                   episode.states, episode.attrs, episode.name, pick(episode.next_obs))
+    return dataclasses.replace(episode, obs=pick(episode.obs), next_obs=pick(episode.next_obs))
 
 
 def _with_flat_state(episode: Episode, env_name: str | None) -> Episode:
@@ -269,5 +268,4 @@ def _with_flat_state(episode: Episode, env_name: str | None) -> Episode:
     next_obs = episode.next_obs
     if next_obs is not None and all(k in next_obs for k in task.low_dim_keys):
         next_obs = {**next_obs, "state": flat_state(next_obs, task)}
-    return Episode(episode.actions, obs, episode.rewards, episode.dones, episode.states,
-                   episode.attrs, episode.name, next_obs)
+    return dataclasses.replace(episode, obs=obs, next_obs=next_obs)

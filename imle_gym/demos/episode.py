@@ -28,6 +28,7 @@ class Episode:
     attrs: dict[str, Any] = field(default_factory=dict)
     name: str = ""
     next_obs: dict[str, np.ndarray] | None = None
+    executed_actions: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(len(self.actions))
@@ -36,7 +37,8 @@ class Episode:
     def from_steps(cls, obs: list[dict[str, np.ndarray]], actions: list, rewards: list,
                    dones: list, states: list | None = None,
                    attrs: dict[str, Any] | None = None,
-                   final_obs: dict[str, np.ndarray] | None = None) -> Episode:
+                   final_obs: dict[str, np.ndarray] | None = None,
+                   executed_actions: list | None = None) -> Episode:
         """Stack per-step records (one obs dict per step) into an episode; with
         ``final_obs`` (what the last action led to) it also holds ``next_obs``."""
         next_obs = None if final_obs is None else {
@@ -47,7 +49,15 @@ class Episode:
             rewards=np.array(rewards, dtype=np.float32),
             dones=np.array(dones, dtype=np.uint8),
             states=None if states is None else np.stack(states),
-            attrs=dict(attrs or {}), next_obs=next_obs)
+            attrs=dict(attrs or {}), next_obs=next_obs,
+            executed_actions=None if executed_actions is None else np.stack(
+                [np.asarray(a, np.float32) for a in executed_actions]))
+
+    @property
+    def played_actions(self) -> np.ndarray:
+        """What the env received at each step: ``executed_actions`` where they were
+        recorded, else the labels in ``actions``."""
+        return self.actions if self.executed_actions is None else self.executed_actions
 
     @property
     def success(self) -> bool | None:
@@ -63,12 +73,16 @@ class Episode:
         n = len(self)
         if self.actions.ndim != 2:
             raise ValueError(f"{where}: actions must be (N, action_dim), got {self.actions.shape}")
-        arrays = {"rewards": self.rewards, "dones": self.dones, "states": self.states}
+        arrays = {"rewards": self.rewards, "dones": self.dones, "states": self.states,
+                  "executed_actions": self.executed_actions}
         arrays.update({f"obs/{k}": v for k, v in self.obs.items()})
         arrays.update({f"next_obs/{k}": v for k, v in (self.next_obs or {}).items()})
         for key, arr in arrays.items():
             if arr is not None and len(arr) != n:
                 raise ValueError(f"{where}: {key} has {len(arr)} steps but actions has {n}")
+        if self.executed_actions is not None and self.executed_actions.shape != self.actions.shape:
+            raise ValueError(f"{where}: executed_actions is {self.executed_actions.shape} but "
+                             f"actions is {self.actions.shape}")
         arrays["actions"] = self.actions
         for key, arr in arrays.items():
             if arr is not None and np.issubdtype(arr.dtype, np.floating):

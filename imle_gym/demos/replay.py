@@ -21,8 +21,8 @@ class ReplayReport:
 
 
 def replay(demos: DemoDataset, index: int = 0, render: bool = False) -> ReplayReport:
-    """Restore the demo's first state (and, for robomimic files, its model), play its
-    actions, and compare states step by step."""
+    """Restore the demo's first state (and, for robomimic files, its model), play the
+    actions it executed (:attr:`Episode.played_actions`), and compare states step by step."""
     episode = demos[index]
     if episode.states is None:
         raise ValueError(f"{episode.name} has no 'states', so it cannot be replayed exactly")
@@ -35,7 +35,7 @@ def replay(demos: DemoDataset, index: int = 0, render: bool = False) -> ReplayRe
         env.reset(options=options)
         frames = [env.render()] if render else []
         errors, success = [], False
-        for t, action in enumerate(episode.actions):
+        for t, action in enumerate(episode.played_actions):
             errors.append(np.abs(sim.get_state() - episode.states[t]).max())
             _, _, terminated, _, info = env.step(action)
             success = success or bool(info.get("is_success", False))

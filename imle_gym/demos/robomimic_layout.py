@@ -20,6 +20,7 @@ flat ``state`` back (:func:`imle_gym.demos.load`). Files of the earlier form (fl
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -98,8 +99,7 @@ def robomimic_episode(episode: Episode, env_id: str) -> Episode:
     else:
         next_obs = {k: np.concatenate([v[1:], v[-1:]]) for k, v in obs.items()}
         attrs["next_obs_last_row"] = "repeats obs (the final observation was not recorded)"
-    return Episode(episode.actions, obs, episode.rewards, episode.dones, episode.states,
-                   attrs, episode.name, next_obs)
+    return dataclasses.replace(episode, obs=obs, attrs=attrs, next_obs=next_obs)
 
 
 def convert(src: str | os.PathLike, dst: str | os.PathLike, overwrite: bool = False,
@@ -142,15 +142,14 @@ def _with_model_and_final_obs(env, ds, episode: Episode) -> Episode:
     from imle_gym.envs.protocol import RESET_TO_STATE
 
     obs, _ = env.reset(options={RESET_TO_STATE: episode.states[0]})
-    for action in episode.actions:
+    for action in episode.played_actions:
         obs, *_ = env.step(action)
     model = env.unwrapped.recording_attrs()
     obs_type = ds.env_kwargs.get("obs_type", "state")
     final = dict(obs) if isinstance(obs, dict) else {obs_type: obs}
     next_obs = {k: np.concatenate([v[1:], np.asarray(final[k])[None]])
                 for k, v in episode.obs.items() if k in final}
-    return Episode(episode.actions, episode.obs, episode.rewards, episode.dones,
-                   episode.states, {**episode.attrs, **model}, episode.name, next_obs)
+    return dataclasses.replace(episode, attrs={**episode.attrs, **model}, next_obs=next_obs)
 
 
 def read_imle_env_args(raw: Any) -> dict[str, Any] | None:

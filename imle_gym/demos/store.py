@@ -97,7 +97,7 @@ class DemoWriter:
         for key, value in episode.attrs.items():
             group.attrs[key] = value
         group.create_dataset("actions", data=episode.actions)
-        for key in ("rewards", "dones", "states"):
+        for key in ("rewards", "dones", "states", "executed_actions"):
             value = getattr(episode, key)
             if value is not None:
                 group.create_dataset(key, data=value)
@@ -232,6 +232,8 @@ def _read_episode(group: h5py.Group, name: str, obs_keys, path: Path) -> Episode
             rewards=group["rewards"][()] if "rewards" in group else None,
             dones=group["dones"][()] if "dones" in group else None,
             states=group["states"][()] if "states" in group else None,
+            executed_actions=(group["executed_actions"][()] if "executed_actions" in group
+                              else None),
             attrs={k: _plain(v) for k, v in group.attrs.items()},
             name=name,
         )
