@@ -2,6 +2,7 @@
 
     imle bench wallclock --quick [--task pusht|ur3] [--resume]
     imle bench wallclock --task pusht --minutes 5,10,20,40,80 --seeds 0,1 --resume
+    imle bench wallclock --task ur3 --demos MY_DEMOS.hdf5 --minutes 20 --seeds 0
 
 What a user with a laptop and a time budget gets from each method: every (method,
 minutes, seed) is its own run, trained with ``learn(max_minutes=M)`` so that its LR
@@ -10,6 +11,8 @@ on; evaluation time not counted). Methods run one after another, never side by s
 (two torch jobs on 2 cores slow each other about 8x). Every run's result is written to
 ``OUT/wallclock_<task>/<method>_<M>min_seed<S>.json`` as it finishes, so ``--resume``
 continues a suite cut into parts; the table and plot are rebuilt from all saved runs.
+``--demos FILE`` trains on another demo file of the task's env (runs go to
+``OUT/wallclock_<file name>``).
 
 ``--methods`` takes ``imle``, ``diffusion``, ``flow`` (each with the CPU preset of
 imle_agents/report.py), and variants written ``name=kind:key=value+key=value`` (for
@@ -85,11 +88,11 @@ def write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def counts_events(task: str) -> bool:
-    """Whether the task's env pays each event once (``metadata["reward_kind"]`` "events",
-    as UR3 does per goal): its score (the maximum reward) then only says whether one event
-    happened, so the suite reads it by success and by return (events per episode)."""
-    env_id = read_meta(shipped_demos(task))["env_name"]
+def counts_events(demo_file: Path) -> bool:
+    """Whether the demo file's env pays each event once (``metadata["reward_kind"]``
+    "events", as UR3 does per goal): its score (the maximum reward) then only says whether
+    one event happened, so the suite reads it by success and by return (events per episode)."""
+    env_id = read_meta(demo_file)["env_name"]
     env = imle_gym.make(env_id)
     try:
         return tracked_metric(env.metadata) == "mean_return"
@@ -97,9 +100,12 @@ def counts_events(task: str) -> bool:
         env.close()
 
 
-def summarise(folder: Path, task: str, methods: list[str]) -> None:
-    """Table and plot of every saved run in ``folder`` (mean over seeds)."""
-    events = counts_events(task)
+def summarise(folder: Path, task: str, methods: list[str],
+              demo_file: Path | None = None) -> None:
+    """Table and plot of every saved run in ``folder`` (mean over seeds), written beside
+    it as ``<folder name>.md`` and ``.png``; ``demo_file``: what the runs trained on (by
+    default the task's shipped demos)."""
+    events = counts_events(demo_file or shipped_demos(task))
     success_name, event_name = SUCCESS.get(task, "success"), EVENTS.get(task, "events")
     runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*min_seed*.json"))]
     minutes = sorted({r["minutes"] for r in runs})
@@ -128,10 +134,12 @@ def summarise(folder: Path, task: str, methods: list[str]) -> None:
     table = markdown_table(header, rows)
     seeds = sorted({r["seed"] for r in runs})
     what = f"{success_name} ({event_name} per episode" if events else "score (success"
-    table += (f"\n\n{task}: {what}, gradient steps) on {runs[0]['episodes'] if runs else 0} "
+    trained_on = "" if demo_file is None else f" (trained on {demo_file.name})"
+    episodes = runs[0]["episodes"] if runs else 0
+    table += (f"\n\n{task}{trained_on}: {what}, gradient steps) on {episodes} "
               f"test episodes, mean over seeds {seeds}; "
               f"{runs[0]['machine']['cpu'] if runs else ''}")
-    (folder.parent / f"wallclock_{task}.md").write_text(table + "\n")
+    (folder.parent / f"{folder.name}.md").write_text(table + "\n")
     print(table)
     import matplotlib
 
@@ -144,7 +152,7 @@ def summarise(folder: Path, task: str, methods: list[str]) -> None:
             ax.plot(*zip(*curve), marker="o", label=LABELS.get(name, name))
     figure = success_name if events else "test score"
     ax.set_title(f"{task}: {figure} after a training time budget")
-    finish_plot(fig, ax, folder.parent / f"wallclock_{task}.png", "training minutes",
+    finish_plot(fig, ax, folder.parent / f"{folder.name}.png", "training minutes",
                 figure, (0, 1), 8, 120)
 
 
@@ -152,6 +160,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="1 seed, 10 and 20 minutes")
     parser.add_argument("--task", choices=TASKS, default="pusht")
+    parser.add_argument("--demos", default=None, help="train on this demo file of the "
+                        "task's env instead of its shipped demos (for example demos "
+                        "recorded with `imle collect --action-noise`); results go to "
+                        "OUT/wallclock_<file name>")
     parser.add_argument("--methods", default="imle,diffusion,flow")
     parser.add_argument("--minutes", help="comma-separated training budgets")
     parser.add_argument("--seeds", help="comma-separated training seeds")
@@ -169,13 +181,20 @@ def main() -> None:
     if args.seeds:
         cfg["seeds"] = [int(v) for v in args.seeds.split(",")]
     methods = parse_methods(args.methods)
-    folder = Path(args.out) / f"wallclock_{args.task}"
+    demo_file = Path(args.demos) if args.demos else None
+    shipped = shipped_demos(args.task)
+    if demo_file is not None:
+        env_id, expected = read_meta(demo_file)["env_name"], read_meta(shipped)["env_name"]
+        if env_id != expected:
+            raise SystemExit(f"{demo_file} was recorded in {env_id!r}, not in --task "
+                             f"{args.task}'s env {expected!r}: pass the matching --task")
+    folder = Path(args.out) / f"wallclock_{args.task if demo_file is None else demo_file.stem}"
     folder.mkdir(parents=True, exist_ok=True)
     saved = list(folder.glob("*min_seed*.json"))
     if saved and not args.resume:
         raise SystemExit(f"{folder} holds {len(saved)} saved runs: pass --resume to keep "
                          "them and run the rest, or choose another --out")
-    demos = demo_store.load(shipped_demos(args.task))
+    demos = demo_store.load(demo_file or shipped)
     for minutes in cfg["minutes"]:
         for name, (kind, config) in methods.items():
             for seed in cfg["seeds"]:
@@ -185,7 +204,7 @@ def main() -> None:
                 agent_zip = path.with_suffix(".zip") if args.save_agents else None
                 write_json(path, run_once(name, kind, config, demos, minutes, seed,
                                           args.episodes, args.device, agent_zip))
-    summarise(folder, args.task, list(methods))
+    summarise(folder, args.task, list(methods), demo_file)
 
 
 if __name__ == "__main__":

@@ -63,3 +63,34 @@ def test_the_ur3_table_leads_with_both_blocks_success_and_goals_per_episode(tmp_
     table = (tmp_path / "wallclock_ur3.md").read_text()
     assert "34% (0.98 goals, 100 steps)" in table and "both-blocks success" in table
     assert "0.640" not in table
+
+
+def test_a_users_demo_file_trains_into_its_own_folder(tmp_path, monkeypatch):
+    from imle_gym import demos
+    from imle_gym.experts.collect import run_episode
+
+    episode = run_episode("imle/UR3BlockPush-v0", 100000, {"obs_type": "state"})
+    mine = demos.save(tmp_path / "ur3_dart.hdf5", [episode], "imle/UR3BlockPush-v0",
+                      {"obs_type": "state"})
+    trained = []
+
+    def fake_run(name, kind, config, ds, minutes, seed, *rest):
+        trained.append((name, ds.env_id, len(ds)))
+        return {"method": name, "agent": kind, "config": {}, "minutes": minutes,
+                "seed": seed, "train_seconds": 1.0, "gradient_steps": 7, "score": 0.5,
+                "success_rate": 0.25, "mean_return": 1.5, "episodes": 4,
+                "machine": {"cpu": "test"}}
+
+    monkeypatch.setattr(wallclock, "run_once", fake_run)
+    argv = ["wallclock", "--task", "ur3", "--demos", str(mine), "--minutes", "1",
+            "--seeds", "0", "--methods", "imle", "--out", str(tmp_path / "out")]
+    monkeypatch.setattr(sys, "argv", argv)
+    wallclock.main()
+    assert trained == [("imle", "imle/UR3BlockPush-v0", 1)]
+    table = (tmp_path / "out" / "wallclock_ur3_dart.md").read_text()
+    assert "25% (1.50 goals, 7 steps)" in table and "trained on ur3_dart.hdf5" in table
+    assert (tmp_path / "out" / "wallclock_ur3_dart" / "imle_1min_seed0.json").exists()
+    # A file of another env is refused before anything trains.
+    monkeypatch.setattr(sys, "argv", [*argv[:2], "pusht", *argv[3:]])
+    with pytest.raises(SystemExit, match="recorded in 'imle/UR3BlockPush-v0'"):
+        wallclock.main()
