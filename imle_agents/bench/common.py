@@ -47,6 +47,14 @@ def write_results(out: Path, name: str, table: str, data: dict) -> None:
     print(f"\nwritten: {out / (name + '.md')}, {out / (name + '.json')}")
 
 
+def write_measured(out: Path, name: str, table: str, what: str, results: list) -> None:
+    """:func:`write_results` for a suite's per-checkpoint ``results``: the table ends with
+    ``what`` was measured and where (CPU, date), and the JSON holds the machine too."""
+    where = machine()
+    table += f"\n\n{what}; {where['cpu']}, {where['date']}."
+    write_results(out, name, table, {"machine": where, "results": results})
+
+
 def parse_methods(text: str) -> dict[str, tuple[str, dict]]:
     """``"imle,diffusion,reuse4=imle:candidate_reuse=4+n_samples=10"`` ->
     {name: (agent kind, config)}: methods split at commas, a variant's keys at ``+``, each

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 import imle_gym
-from imle_agents.bench.common import machine, markdown_table, write_results
+from imle_agents.bench.common import markdown_table, write_measured
 from imle_agents.common.checkpoint import read_meta
 from imle_agents.common.registry import agent_class_named
 from imle_agents.finetune.latent import CodebookSteeringEnv, tracked_metric
@@ -122,10 +122,9 @@ def main() -> None:
     table = markdown_table(["checkpoint", "task figure", "spread (share of half-range)",
                             "uniform index", "zero latent", "mean fixed index", "best fixed index",
                             "per-episode best fixed index"], rows)
-    table += (f"\n\n{args.episodes} test episodes from seed {SEED0}, {args.n_latents} "
-              f"latents; {machine()['cpu']}, {machine()['date']}.")
-    write_results(Path(args.out), "steering_headroom", table,
-                  {"machine": machine(), "results": results})
+    write_measured(Path(args.out), "steering_headroom", table,
+                   f"{args.episodes} test episodes from seed {SEED0}, {args.n_latents} latents",
+                   results)
 
 
 if __name__ == "__main__":

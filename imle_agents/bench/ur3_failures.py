@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import imle_gym
-from imle_agents.bench.common import machine, markdown_table, write_results
+from imle_agents.bench.common import markdown_table, write_measured
 from imle_agents.common.checkpoint import read_meta
 from imle_agents.common.registry import agent_class_named
 from imle_gym.envs.ur3.env import GOAL_RADIUS, GOALS
@@ -93,10 +93,8 @@ def main() -> None:
                             "0 goals: a block pushed > 5 cm, left short",
                             "0 goals: tip ends in the goal row", "0 goals: no block moved"],
                            rows)
-    table += (f"\n\n{args.episodes} test episodes from seed {SEED0}; {machine()['cpu']}, "
-              f"{machine()['date']}.")
-    write_results(Path(args.out), "ur3_failures", table,
-                  {"machine": machine(), "results": results})
+    write_measured(Path(args.out), "ur3_failures", table,
+                   f"{args.episodes} test episodes from seed {SEED0}", results)
 
 
 if __name__ == "__main__":
