@@ -8,8 +8,9 @@
 - ``export-demos FILE --format robomimic -o FILE2``: a robomimic-task file of this
   package's earlier form (flat ``obs/state``) in robomimic's own form
   (:mod:`imle_gym.demos.robomimic_layout`).
-- ``render-obs FILE --obs-type pixels_agent_pos [--size N] [-o FILE2]``: camera images
-  re-rendered from ``states`` and stored in the file (:mod:`imle_gym.demos.rendering`).
+- ``render-obs FILE --obs-type pixels_agent_pos [--size N] [--cameras A,B] [-o FILE2]``:
+  camera images re-rendered from ``states`` and stored in the file
+  (:mod:`imle_gym.demos.rendering`).
 """
 
 from __future__ import annotations
@@ -55,6 +56,9 @@ def add_render_parser(sub) -> None:
                    help="the env's obs_type to render (pixels, pixels_agent_pos)")
     p.add_argument("--size", type=int, default=None,
                    help="image side in pixels (default the env's: 96 Push-T/UR3, 84 robomimic)")
+    p.add_argument("--cameras", default=None,
+                   help="comma-separated cameras, for envs that offer a choice (UR3: "
+                        "top,angled; the first is 'pixels', the others 'pixels_<name>')")
     p.add_argument("-o", "--out", default=None, help="write a new file (default: in place)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace stored images of these keys (and an existing --out file)")
@@ -65,8 +69,9 @@ def cmd_render(args: argparse.Namespace) -> None:
     from imle_gym import demos
     from imle_gym.demos.rendering import render_into_file
 
+    cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
     path = render_into_file(args.file, args.obs_type, size=args.size, out=args.out,
-                            overwrite=args.overwrite)
+                            overwrite=args.overwrite, cameras=cameras)
     ds = demos.load(path)
     print(f"{len(ds)} episodes, obs {ds.summary()['obs']} -> {path}")
 

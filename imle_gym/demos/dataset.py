@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -140,7 +141,7 @@ class DemoDataset(Sequence):
             episodes = []
             for ep in self.episodes:
                 key = (str(self.path), _mtime(self.path), ep.name, obs_type,
-                       tuple(sorted(env_kwargs.items())))
+                       json.dumps(env_kwargs, sort_keys=True))
                 rendered = rendering.CACHE.get(key)
                 if rendered is None:
                     rendered = rendering.as_obs_dict(rendering.render_episode(env, ep.states),

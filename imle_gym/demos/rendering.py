@@ -17,10 +17,12 @@ obs type -> the env keyword arguments used), so that training builds its env to 
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import shutil
 from collections import OrderedDict
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +41,19 @@ def size_kwarg(env_id: str) -> str:
     from imle_gym.demos import robomimic_layout
 
     return "camera_size" if robomimic_layout.is_robomimic_task(env_id) else "obs_size"
+
+
+def check_cameras_option(env_id: str) -> None:
+    """Refuse ``cameras`` for an env whose constructor has no such argument."""
+    import gymnasium as gym
+
+    import imle_gym  # noqa: F401  (registers the imle/ ids)
+
+    entry = gym.spec(env_id).entry_point
+    env_class = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    if "cameras" not in inspect.signature(env_class).parameters:
+        raise InvalidInput(f"{env_id} has no choice of cameras (cameras=...); it renders "
+                           "its own (robomimic tasks: all of the task's cameras)")
 
 
 def rendered_kwargs(path: str | os.PathLike | None, obs_type: str) -> dict[str, Any] | None:
@@ -106,7 +121,8 @@ CACHE = RenderCache()  # the process's renders, shared by every DemoDataset
 
 def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos",
                      size: int | None = None, out: str | os.PathLike | None = None,
-                     overwrite: bool = False, progress: bool = True) -> Path:
+                     overwrite: bool = False, progress: bool = True,
+                     cameras: Sequence[str] | None = None) -> Path:
     """Render ``obs_type`` observations from ``states`` into a demo file.
 
     Keys the file lacks are added; image keys it already has are refused unless
@@ -115,6 +131,8 @@ def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos"
     that replaces ``out`` (default: the file itself) only when every demo is done.
 
     :param size: image side (default the env's own: 96 for Push-T and UR3, 84 robomimic).
+    :param cameras: for envs with a ``cameras`` argument (UR3: ``["top", "angled"]``), the
+        cameras to render; the first is ``pixels``, the others ``pixels_<name>``.
     :returns: the path written.
     """
     from imle_gym.demos import dataset as demo_dataset
@@ -130,6 +148,9 @@ def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos"
         raise InvalidInput(f"{src} names no env in data.attrs['env_args'], so its states "
                            "cannot be rendered")
     kwargs = {"obs_type": obs_type} | ({size_kwarg(env_id): int(size)} if size else {})
+    if cameras:
+        check_cameras_option(env_id)
+        kwargs["cameras"] = list(cameras)
     env = demo_dataset.env_from_meta(meta, **kwargs)
     partial = target.with_name(target.name + ".partial")
     try:

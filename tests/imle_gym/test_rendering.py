@@ -1,5 +1,7 @@
 """Images re-rendered from states: stored in the file, or cached in memory within a bound."""
 
+from pathlib import Path
+
 import h5py
 import numpy as np
 import pytest
@@ -52,6 +54,36 @@ def test_render_obs_to_another_file_at_another_size(state_file, tmp_path):
     assert rendering.rendered_kwargs(out, "pixels") == {"obs_size": 48}
     with pytest.raises(FileExistsError):
         rendering.render_into_file(state_file, "pixels", out=out, progress=False)
+
+
+UR3_DEMOS = Path(__file__).parents[2] / "datasets/ur3_block_push/ur3_expert_200.hdf5"
+
+
+def test_ur3_renders_a_second_camera_that_training_then_builds(tmp_path):
+    """The angled camera sees the blocks the arm hides from the top one: rendered into
+    the file under its own key, and recorded so that training makes the same env."""
+    one = demos.load(UR3_DEMOS).subset(1, seed=0)
+    path = demos.save(tmp_path / "ur3.hdf5", one.episodes, one.env_id, one.env_kwargs)
+    out = rendering.render_into_file(path, "pixels_agent_pos", size=32, cameras=["top", "angled"],
+                                     out=tmp_path / "ur3_px.hdf5", progress=False)
+    ds = demos.load(out)
+    assert ds.summary()["obs"]["pixels_angled"] == ["uint8", 32, 32, 3]
+    extra = rendering.rendered_kwargs(out, "pixels_agent_pos")
+    assert extra == {"obs_size": 32, "cameras": ["top", "angled"]}
+    env = ds.make_env(obs_type="pixels_agent_pos", **extra)
+    assert set(env.observation_space.spaces) == {"pixels", "pixels_angled", "agent_pos"}
+    first, _ = env.reset(options={"reset_to_state": ds[0].states[0]})
+    np.testing.assert_array_equal(first["pixels_angled"], ds[0].obs["pixels_angled"][0])
+    assert not np.array_equal(ds[0].obs["pixels"][0], ds[0].obs["pixels_angled"][0])
+    env.close()
+    assert ds.render_obs("pixels_agent_pos", **extra) is ds  # stored: nothing re-rendered
+
+
+def test_cameras_for_an_env_without_that_choice_are_refused(state_file):
+    stamp = state_file.read_bytes()
+    with pytest.raises(ValueError, match="no choice of cameras"):
+        rendering.render_into_file(state_file, "pixels", cameras=["top"], progress=False)
+    assert state_file.read_bytes() == stamp
 
 
 def test_a_file_without_states_is_refused_clearly(tmp_path, pusht_demos):

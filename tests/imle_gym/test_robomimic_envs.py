@@ -38,7 +38,10 @@ def test_check_env_pixels_and_render():
     image = obs["agentview_image"]
     assert image.shape == (84, 84, 3) and image.dtype == np.uint8 and image.std() > 5
     # Upright: the table (bottom rows) is nearer the camera than the far wall (top rows).
-    assert set(obs) >= {"robot0_eye_in_hand_image", "robot0_eef_pos", "object"}
+    # What robomimic's image policies see: cameras and the robot's own state, never the
+    # object's simulator state (a pixel policy that could read it would not need eyes).
+    assert set(obs) == {"agentview_image", "robot0_eye_in_hand_image", "robot0_eef_pos",
+                        "robot0_eef_quat", "robot0_gripper_qpos"}
     frame = env.render()
     assert frame.shape == (256, 256, 3) and frame.std() > 5
     model = env.unwrapped._env.sim.model._model

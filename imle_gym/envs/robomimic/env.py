@@ -69,9 +69,10 @@ class RobomimicEnv(gym.Env):
       ``robot0_eef_pos`` (3), ``robot0_eef_quat`` (4, xyzw), ``robot0_gripper_qpos`` (2)
       per robot, then ``object`` (the task's object-state: Lift 10, Can 14, Square 14,
       ToolHang 44, Transport 41).
-    - ``"pixels_agent_pos"``: ``Dict`` of those low-dim keys plus the cameras
+    - ``"pixels_agent_pos"``: ``Dict`` of the robot's own low-dim keys (no ``object``:
+      the policy sees the objects through its cameras) plus the cameras
       (``agentview_image``, ``robot0_eye_in_hand_image``, ...; ``(84, 84, 3)`` uint8,
-      upright), the keys robomimic's image datasets use.
+      upright), the keys robomimic's image datasets train on.
 
     ## Rewards
     1.0 on a step where the task is solved, else 0.0 (robosuite's sparse reward).
@@ -161,8 +162,11 @@ class RobomimicEnv(gym.Env):
         low_dim = self._robomimic_obs(raw)
         if self.obs_type == "state":
             return flat_state(low_dim, self.task)
+        # The cameras must show where the objects are: their simulator state stays out,
+        # as in robomimic's image datasets.
+        proprio = {k: v for k, v in low_dim.items() if k != "object"}
         images = {k: np.ascontiguousarray(raw[k][::-1]) for k in self.task.image_keys}
-        return {**low_dim, **images}
+        return {**proprio, **images}
 
     def expert_state(self) -> RobosuiteView:
         return RobosuiteView(self._env._get_observations(), self._env)
