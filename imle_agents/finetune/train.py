@@ -118,6 +118,7 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
     Writes ``best.zip`` and ``last.zip`` (SteeredAgent checkpoints), ``curve.json`` and
     ``curve.png`` (test-seed score against env steps, the starting BC score as a line).
     """
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from imle_agents.common.checkpoint import read_meta
@@ -185,6 +186,9 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
                                  done_steps, env_steps, kwargs, progress_bar,
                                  eval_deterministic)
     remaining = max(0, env_steps - done_steps)
+    # SB3 makes an empty /tmp/SB3-<time> folder per learn() when no logger is set; its
+    # records are not used here (the curve is ours), so give it one that writes nowhere.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     model.learn(total_timesteps=max(1, remaining // chunk), callback=callback,
                 reset_num_timesteps=not resume)
     model.save(out / "last_model.zip")
