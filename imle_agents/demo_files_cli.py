@@ -69,7 +69,7 @@ def cmd_render(args: argparse.Namespace) -> None:
     from imle_gym import demos
     from imle_gym.demos.rendering import render_into_file
 
-    cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
+    cameras = [c.strip() for c in args.cameras.split(",")] if args.cameras else None  # env checks
     path = render_into_file(args.file, args.obs_type, size=args.size, out=args.out,
                             overwrite=args.overwrite, cameras=cameras)
     ds = demos.load(path)
