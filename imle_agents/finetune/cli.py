@@ -10,13 +10,14 @@ def add_parser(sub) -> None:
                        "Stable-Baselines3 (latent steering, a latent codebook or a "
                        "residual)")
     p.add_argument("checkpoint")
-    p.add_argument("--method", choices=["latent", "codebook", "residual", "chunk-residual"],
-                   default="latent",
+    p.add_argument("--method", choices=["latent", "codebook", "episode", "residual",
+                                        "chunk-residual"], default="latent",
                    help="latent: SAC/TD3/PPO choose each chunk's latent; codebook: DQN/PPO "
-                   "choose one of --n-latents fixed prior latents; residual: a correction "
-                   "on each action; chunk-residual: one on each chunk")
+                   "choose one of --n-latents fixed prior latents per chunk; episode: one "
+                   "of them per episode, from its first observation; residual: a "
+                   "correction on each action; chunk-residual: one on each chunk")
     p.add_argument("--algo", choices=["sac", "td3", "ppo", "dqn"], default=None,
-                   help="default: dqn for --method codebook, else sac")
+                   help="default: dqn for --method codebook and episode, else sac")
     p.add_argument("--env-steps", type=int, default=200_000,
                    help="budget in primitive env steps (a latent step is T_a of them)")
     p.add_argument("--out", required=True, help="folder for best.zip, last.zip, the curve")
@@ -34,9 +35,11 @@ def add_parser(sub) -> None:
                    "sum: the chunk's summed rewards")
     p.add_argument("--gamma", type=float, default=None,
                    help="discount per wrapper step (default 0.97 latent, 0.99 residual)")
-    p.add_argument("--gradient-steps", type=int, default=2, help="SAC/TD3 updates per step")
-    p.add_argument("--warm-start", type=int, default=2_000,
-                   help="wrapper steps of base-policy rollouts put in the replay buffer first")
+    p.add_argument("--gradient-steps", type=int, default=None,
+                   help="SAC/TD3/DQN updates per wrapper step (default 2; 16 for episode)")
+    p.add_argument("--warm-start", type=int, default=None,
+                   help="wrapper steps of base-policy rollouts put in the replay buffer "
+                   "first (default 2,000; for episode, 100 episodes)")
     p.add_argument("--scale", type=float, default=0.1, help="residual bound (x half-range)")
     p.add_argument("--n-latents", type=int, default=32, help="codebook size")
     p.add_argument("--n-step", type=int, default=1,
@@ -52,7 +55,7 @@ def run(args: argparse.Namespace) -> None:
     from imle_agents.finetune.latent import metric_of
     from imle_agents.finetune.train import finetune
 
-    algo = args.algo or ("dqn" if args.method == "codebook" else "sac")
+    algo = args.algo or ("dqn" if args.method in ("codebook", "episode") else "sac")
     log = finetune(args.checkpoint, args.out, method=args.method, algo=algo,
                    env_steps=args.env_steps, n_envs=args.n_envs, eval_freq=args.eval_freq,
                    eval_episodes=args.eval_episodes, seed=args.seed,

@@ -292,7 +292,11 @@ class CodebookSteeringEnv(LatentSteeringEnv):
         self.action_space = spaces.Discrete(n_latents)
 
     def step(self, k):
+        return self.step_latent(self.codebook[self.checked_index(k)])
+
+    def checked_index(self, k) -> int:
+        """``k`` as an int, refused by name when it is not an index of the codebook."""
         k = int(np.asarray(k).reshape(-1)[0]) if np.ndim(k) else int(k)
         if not 0 <= k < len(self.codebook):
             raise InvalidInput(f"codebook index {k} is outside 0..{len(self.codebook) - 1}")
-        return self.step_latent(self.codebook[k])
+        return k

@@ -30,11 +30,11 @@ class EvalEveryEnvSteps(BaseCallback):
                         desc=f"finetune ({method})", disable=not progress_bar)
 
     def steered(self):
-        from imle_agents.finetune.steered import SteeredAgent
+        from imle_agents.finetune.steered import CODEBOOK_METHODS, SteeredAgent
 
         kw = self.wrapper_kwargs
         codebook = None
-        if self.method == "codebook":
+        if self.method in CODEBOOK_METHODS:
             from imle_agents.finetune.latent import latent_codebook
 
             size = int(np.prod(self.agent.ema.averaged.chunk_shape))
@@ -66,6 +66,7 @@ class EvalEveryEnvSteps(BaseCallback):
                               "success": f"{point['success_rate']:.0%}"})
         if point[metric] > best:
             steered.save(self.out / "best.zip")
+        save_training_state(self.model, self.out)  # before the curve: resume reads both
         self.write()
 
     def finish(self) -> None:
@@ -79,6 +80,17 @@ class EvalEveryEnvSteps(BaseCallback):
         tmp.write_text(json.dumps(self.log, indent=2))
         os.replace(tmp, self.out / "curve.json")
         plot_curve(self.out / "curve.png", self.log, self.method)
+
+
+def save_training_state(model, out: Path) -> None:
+    """The SB3 model (and its replay buffer) in ``out``, where ``--resume`` reads them;
+    written at every evaluation, so a run that is cut goes on from its last one."""
+    tmp = out / "last_model.tmp.zip"
+    model.save(tmp)
+    if hasattr(model, "replay_buffer"):
+        model.save_replay_buffer(out / "replay_buffer.tmp.pkl")
+        os.replace(out / "replay_buffer.tmp.pkl", out / "replay_buffer.pkl")
+    os.replace(tmp, out / "last_model.zip")
 
 
 def plot_curve(path: Path, log: dict, method: str) -> Path:

@@ -23,10 +23,13 @@ from imle_agents.finetune.latent import ChunkRunner, frozen_policy
 from imle_agents.finetune.residual import BaseActor, base_chunk_and_observation, corrected
 from imle_gym.errors import InvalidInput
 
-# The SB3 algorithms each method's action space takes (Box, Discrete, Box, Box).
+# The SB3 algorithms each method's action space takes (Box, Discrete, Discrete, Box, Box).
 ALGORITHMS_FOR = {"latent": ("sac", "td3", "ppo"), "codebook": ("dqn", "ppo"),
-                  "residual": ("sac", "td3", "ppo"), "chunk-residual": ("sac", "td3", "ppo")}
+                  "episode": ("dqn", "ppo"), "residual": ("sac", "td3", "ppo"),
+                  "chunk-residual": ("sac", "td3", "ppo")}
 METHODS = tuple(ALGORITHMS_FOR)
+#: The methods whose RL action is an index into a codebook of prior latents.
+CODEBOOK_METHODS = ("codebook", "episode")
 
 
 def sb3_algorithms() -> dict[str, type]:
@@ -43,6 +46,7 @@ class _Rollout:
 
     def __init__(self, runner: ChunkRunner | None) -> None:
         self.runner, self.queue, self.started = runner, deque(), False
+        self.latent = None  # method "episode": the latent held since the episode began
 
 
 @register_agent("steered")
@@ -50,10 +54,11 @@ class SteeredAgent:
     """``agent`` (frozen) steered by ``model`` (an SB3 SAC, TD3, PPO or DQN).
 
     :param method: ``"latent"`` (the model picks each chunk's latent), ``"codebook"``
-        (it picks the index of one of ``codebook``'s latents), ``"residual"`` (it adds
+        (it picks the index of one of ``codebook``'s latents), ``"episode"`` (it picks
+        one at the episode's first step, which is held to its end), ``"residual"`` (it adds
         ``scale`` x half-range at most to each action) or ``"chunk-residual"`` (the same
         on each chunk of the zero latent, decided once per chunk).
-    :param codebook: (n_latents, T_p * A) latents, for ``method="codebook"``.
+    :param codebook: (n_latents, T_p * A) latents, for the codebook methods.
     """
 
     def __init__(self, agent, model, method: str = "latent", latent_bound: float = 1.5,
@@ -61,9 +66,10 @@ class SteeredAgent:
                  codebook: np.ndarray | None = None) -> None:
         if method not in METHODS:
             raise InvalidInput(f"method must be one of {METHODS}, got {method!r}")
-        if (method == "codebook") != (codebook is not None):
-            raise InvalidInput("pass codebook= exactly when method='codebook' (the latents "
-                               "the model's indices pick, CodebookSteeringEnv.codebook)")
+        if (method in CODEBOOK_METHODS) != (codebook is not None):
+            raise InvalidInput(f"pass codebook= exactly when method is one of "
+                               f"{CODEBOOK_METHODS} (the latents the model's indices pick, "
+                               "CodebookSteeringEnv.codebook)")
         self.codebook = None if codebook is None else np.asarray(codebook, np.float32)
         self.agent, self.model, self.method = agent, model, method
         self.latent_bound, self.scale, self.ddim_steps = latent_bound, scale, ddim_steps
@@ -119,14 +125,23 @@ class SteeredAgent:
     def _plan(self, envs: list[_Rollout], need: list[int], deterministic: bool) -> None:
         """Queue the next chunk of each env in ``need``, one batched SB3 prediction."""
         low, high = self.action_space.low, self.action_space.high
+        if self.method == "episode":  # a latent is chosen at the first plan, then held
+            need_latent = [i for i in need if envs[i].latent is None]
+            if need_latent:
+                action, _ = self.model.predict(_stacked([envs[i].runner.observation()
+                                                         for i in need_latent]),
+                                               deterministic=deterministic)
+                for j, i in enumerate(need_latent):
+                    envs[i].latent = self.codebook[int(np.ravel(action[j])[0])]
+            for i in need:
+                envs[i].queue.extend(envs[i].runner.actions(envs[i].latent))
+            return
         if self.method == "chunk-residual":
             base, rl_obs = zip(*(base_chunk_and_observation(envs[i].runner, low, high)
                                  for i in need))
         else:
             rl_obs = [envs[i].runner.observation() for i in need]
-        stacked = ({k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
-                   if isinstance(rl_obs[0], dict) else np.stack(rl_obs))
-        action, _ = self.model.predict(stacked, deterministic=deterministic)
+        action, _ = self.model.predict(_stacked(rl_obs), deterministic=deterministic)
         for j, i in enumerate(need):
             if self.method == "chunk-residual":
                 chunk = corrected(base[j], action[j].reshape(base[j].shape), self.scale,
@@ -142,9 +157,7 @@ class SteeredAgent:
         base, ctx["base"] = self.agent.predict(batch, state=ctx["base"], episode_start=starts,
                                                deterministic=True)
         rl_obs = [self._actor.observation(o, b) for o, b in zip(obs, base)]
-        stacked = ({k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
-                   if isinstance(rl_obs[0], dict) else np.stack(rl_obs))
-        residual, _ = self.model.predict(stacked, deterministic=deterministic)
+        residual, _ = self.model.predict(_stacked(rl_obs), deterministic=deterministic)
         return np.stack([self._actor.corrected(b, r, self.scale) for b, r in zip(base, residual)])
 
     # -- checkpoints -------------------------------------------------------------------
@@ -195,6 +208,13 @@ class SteeredAgent:
                         if "codebook.npy" in names else None)
         return cls(agent, model, meta["method"], meta["latent_bound"], meta["scale"],
                    meta["ddim_steps"], codebook)
+
+
+def _stacked(rl_obs: list):
+    """RL observations of several envs as one SB3 batch (arrays, or dicts of arrays)."""
+    if isinstance(rl_obs[0], dict):
+        return {k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
+    return np.stack(rl_obs)
 
 
 def _npy(array: np.ndarray) -> bytes:

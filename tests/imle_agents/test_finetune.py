@@ -12,6 +12,7 @@ from imle_agents import IMLEAgent
 from imle_agents.finetune import (
     ChunkResidualEnv,
     CodebookSteeringEnv,
+    EpisodeCodebookEnv,
     LatentSteeringEnv,
     ResidualEnv,
     SteeredAgent,
@@ -38,6 +39,19 @@ class ToyModesEnv(gym.Env):
     def step(self, action):
         reward = float(abs(float(action[0]) - (-1 + 0.3 * self.x)) < 0.25)
         return np.array([self.x], np.float32), reward, True, False, {}
+
+
+class ToyModesEpisodes(ToyModesEnv):
+    """Three steps per episode with the same x, each paid as in :class:`ToyModesEnv`."""
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return super().reset(seed=seed)
+
+    def step(self, action):
+        self.t += 1
+        obs, reward, _, _, info = super().step(action)
+        return obs, reward, self.t == 3, False, info
 
 
 class EndsAtThirdStep(gym.Env):
@@ -113,12 +127,64 @@ def test_dqn_over_a_codebook_of_prior_latents_finds_the_rare_mode(toy_agent):
     assert best > 0.8 and reached >= best - 0.05
 
 
+def test_dqn_picking_one_latent_per_episode_finds_the_rare_mode(toy_agent):
+    from stable_baselines3 import DQN
+
+    from imle_agents.finetune.train import DQN_OPTIONS
+
+    env = EpisodeCodebookEnv(ToyModesEpisodes(), toy_agent, n_latents=64)
+    obs, _ = env.reset(seed=0)
+    _, reward, terminated, truncated, info = env.step(0)
+    assert terminated and not truncated and info["env_steps"] == 3
+    assert reward == sum(info["step_rewards"]) and len(info["step_rewards"]) == 3
+    options = {**DQN_OPTIONS, "batch_size": 64, "learning_rate": 1e-3}
+    model = DQN("MlpPolicy", env, seed=0, device="cpu", **options).learn(3000)  # episodes
+    steered = SteeredAgent(toy_agent, model, "episode", codebook=env.codebook)
+    calls = []
+    predict = model.predict
+    model.predict = lambda *a, **k: calls.append(1) or predict(*a, **k)
+    toy, total = ToyModesEpisodes(), 0.0
+    for i in range(100):
+        obs, _ = toy.reset(seed=i)
+        for t in range(3):
+            action, _ = steered.predict(obs, episode_start=[t == 0], deterministic=True)
+            obs, reward, *_ = toy.step(action)
+            total += reward
+    assert len(calls) == 100  # one choice per episode, held for its three steps
+    hits = np.zeros((100, 64), bool)  # the most a per-episode choice can earn
+    for i in range(100):
+        for k in range(64):
+            env.reset(seed=i)
+            hits[i, k] = env.step(k)[1] == 3
+    assert hits.any(axis=1).mean() > 0.8 and total / 300 >= hits.any(axis=1).mean() - 0.05
+
+
+def test_an_episode_step_plays_the_codebook_latent_to_the_end_of_the_episode():
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    per_episode = EpisodeCodebookEnv(imle_gym.make("imle/PushT-v0"), agent, n_latents=8)
+    per_chunk = CodebookSteeringEnv(imle_gym.make("imle/PushT-v0"), agent, n_latents=8)
+    np.testing.assert_array_equal(per_episode.codebook, per_chunk.codebook)
+    per_episode.reset(seed=5)
+    _, reward, terminated, truncated, info = per_episode.step(3)
+    per_chunk.reset(seed=5)
+    rewards, steps, done = [], 0, False
+    while not done:
+        _, r, term, trunc, chunk_info = per_chunk.step(3)
+        rewards.append(r)
+        steps += chunk_info["env_steps"]
+        done = term or trunc
+    assert terminated and not truncated
+    assert info["env_steps"] == steps == 300 and info["episode_truncated"] != term
+    assert reward == pytest.approx(sum(rewards))
+
+
 def test_both_wrappers_pass_the_env_checkers():
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     agent = IMLEAgent.load(CKPT, device="cpu")
-    for wrapper in (LatentSteeringEnv, CodebookSteeringEnv, ResidualEnv, ChunkResidualEnv):
+    for wrapper in (LatentSteeringEnv, CodebookSteeringEnv, EpisodeCodebookEnv, ResidualEnv,
+                    ChunkResidualEnv):
         env = wrapper(imle_gym.make("imle/PushT-v0"), agent)
         check_env(env, skip_render_check=True)
         sb3_check_env(env, warn=False)
@@ -217,17 +283,20 @@ def test_the_chunk_residual_moves_the_zero_latent_chunk_by_the_bounded_correctio
     assert np.all(info["executed_actions"] - base <= 0.1 * half + 1e-3)
 
 
-@pytest.mark.parametrize("method", ["latent", "codebook", "residual", "chunk-residual"])
+@pytest.mark.parametrize("method", ["latent", "codebook", "episode", "residual",
+                                    "chunk-residual"])
 def test_steered_agent_save_and_load_act_the_same(tmp_path, method):
     from stable_baselines3 import DQN, SAC
 
     agent = IMLEAgent.load(CKPT, device="cpu")
     wrapper = {"latent": LatentSteeringEnv, "codebook": CodebookSteeringEnv,
-               "residual": ResidualEnv, "chunk-residual": ChunkResidualEnv}[method]
+               "episode": EpisodeCodebookEnv, "residual": ResidualEnv,
+               "chunk-residual": ChunkResidualEnv}[method]
     env = wrapper(imle_gym.make("imle/PushT-v0"), agent)
-    model = (DQN if method == "codebook" else SAC)("MlpPolicy", env, seed=0,
-                                                   learning_starts=0, device="cpu")
-    model.learn(10)
+    discrete = method in ("codebook", "episode")
+    model = (DQN if discrete else SAC)("MlpPolicy", env, seed=0, learning_starts=0,
+                                       device="cpu")
+    model.learn(2 if method == "episode" else 10)  # an episode step is 300 env steps
     steered = SteeredAgent(agent, model, method, codebook=getattr(env, "codebook", None))
     loaded = SteeredAgent.load(steered.save(tmp_path / "steered.zip"))
     env = imle_gym.make("imle/PushT-v0")
@@ -268,6 +337,8 @@ def test_bad_input_is_refused_clearly():
     from imle_agents.finetune import finetune
     with pytest.raises(InvalidInput, match="needs one of --algo dqn/ppo"):
         finetune(CKPT, "unused", method="codebook", algo="sac")
+    with pytest.raises(InvalidInput, match="needs one of --algo dqn/ppo"):
+        finetune(CKPT, "unused", method="episode", algo="td3")
     fresh = IMLEAgent("MlpPolicy", imle_gym.make("imle/PushT-v0"))
     with pytest.raises(InvalidInput, match="untrained"):
         LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), fresh)
@@ -295,6 +366,50 @@ def test_finetune_command_runs_evaluates_and_resumes(tmp_path, capsys):
              ["points"]]
     assert steps == sorted(steps) and steps[-1] >= 700
     main(["eval", str(tmp_path / "ft/best.zip"), "--episodes", "2", "--n-envs", "2"])
+
+
+def test_a_cut_finetune_run_resumes_from_its_last_evaluation(tmp_path, monkeypatch):
+    import json
+
+    from imle_agents.finetune import finetune
+    from imle_agents.finetune.progress import EvalEveryEnvSteps
+
+    write = EvalEveryEnvSteps.write
+
+    def cut_after_the_first_evaluation(self):
+        write(self)
+        raise KeyboardInterrupt  # the session ends here
+
+    monkeypatch.setattr(EvalEveryEnvSteps, "write", cut_after_the_first_evaluation)
+    run = {"env_steps": 600, "eval_freq": 200, "eval_episodes": 1, "warm_start_steps": 10,
+           "progress_bar": False}
+    with pytest.raises(KeyboardInterrupt):
+        finetune(CKPT, tmp_path / "ft", **run)
+    assert (tmp_path / "ft/last_model.zip").exists()
+    assert (tmp_path / "ft/replay_buffer.pkl").exists()
+    cut_at = json.loads((tmp_path / "ft/curve.json").read_text())["points"][-1]["env_steps"]
+    monkeypatch.setattr(EvalEveryEnvSteps, "write", write)
+    log = finetune(CKPT, tmp_path / "ft", resume=True, **run)
+    steps = [p["env_steps"] for p in log["points"]]
+    assert steps[0] == cut_at and steps == sorted(steps) and steps[-1] >= 600
+    (tmp_path / "ft/last_model.zip").unlink()
+    with pytest.raises(InvalidInput, match="no saved model"):
+        finetune(CKPT, tmp_path / "ft", resume=True, **run)
+
+
+def test_finetune_picking_one_latent_per_episode_spends_its_env_step_budget(tmp_path):
+    import json
+
+    from imle_agents.cli import main
+
+    out = tmp_path / "ep"
+    main(["finetune", str(CKPT), "--method", "episode", "--out", str(out), "--env-steps",
+          "1500", "--eval-freq", "900", "--eval-episodes", "1", "--warm-start", "2"])
+    log = json.loads((out / "curve.json").read_text())
+    steps = [p["env_steps"] for p in log["points"]]
+    assert steps[-1] >= 1500 and steps == sorted(steps)  # Push-T: 300 env steps an episode
+    loaded = SteeredAgent.load(out / "last.zip")
+    assert loaded.method == "episode" and loaded.codebook.shape == (32, 32)
 
 
 def test_the_latent_wrapper_runs_in_subprocess_vector_envs():
