@@ -40,9 +40,11 @@ DQN_OPTIONS = {"learning_starts": 0, "batch_size": 256, "tau": 0.005,
 
 # Method "episode" (one wrapper step is one whole episode, a contextual bandit): a
 # warm start of this many episodes (uniform indices), this many updates per episode
-# (an episode costs hundreds of env steps, an update a few ms), and PPO rollouts of
-# this many episodes per env (SB3's 2,048 would be the whole budget).
-EPISODE_DEFAULTS = {"warm_start_steps": 100, "gradient_steps": 16, "ppo_n_steps": 64}
+# (an episode costs hundreds of env steps, an update a few ms), PPO rollouts of this
+# many episodes per env (SB3's 2,048 would be the whole budget), and a replay buffer
+# of this many episodes (SB3's million rows would be pickled whole at every save).
+EPISODE_DEFAULTS = {"warm_start_steps": 100, "gradient_steps": 16, "ppo_n_steps": 64,
+                    "buffer_size": 100_000}
 
 # TD3's exploration: Gaussian noise of this std on its [-1, 1]-scaled actions (the
 # TD3 paper's 0.1).
@@ -198,6 +200,8 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
             options.update(n_steps=n_step)
         if algo == "dqn":  # SAC's scale of network, batch and soft target updates
             options.update(DQN_OPTIONS, gradient_steps=gradient_steps)
+        if algo == "dqn" and per_episode:
+            options.update(buffer_size=EPISODE_DEFAULTS["buffer_size"])
         if algo == "ppo" and per_episode:
             n = EPISODE_DEFAULTS["ppo_n_steps"]
             options.update(n_steps=n, batch_size=min(64, n * n_envs))
