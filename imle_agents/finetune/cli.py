@@ -53,9 +53,10 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> None:
     from imle_agents.finetune.latent import metric_of
+    from imle_agents.finetune.steered import CODEBOOK_METHODS
     from imle_agents.finetune.train import finetune
 
-    algo = args.algo or ("dqn" if args.method in ("codebook", "episode") else "sac")
+    algo = args.algo or ("dqn" if args.method in CODEBOOK_METHODS else "sac")
     log = finetune(args.checkpoint, args.out, method=args.method, algo=algo,
                    env_steps=args.env_steps, n_envs=args.n_envs, eval_freq=args.eval_freq,
                    eval_episodes=args.eval_episodes, seed=args.seed,
