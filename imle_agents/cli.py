@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from imle_gym.demos.shipped import shipped_demos
+from imle_gym.errors import refuse_to_overwrite
 
 DEFAULT_DEMOS = shipped_demos("pusht", must_exist=False)  # main_job generates it if absent
 
@@ -36,10 +37,11 @@ def cmd_collect(args: argparse.Namespace) -> None:
     from imle_gym.demos.dataset import random_valid_indices
     from imle_gym.experts.collect import collect
 
+    if args.n < 1:
+        raise SystemExit(f"-n must be at least 1 episode, got {args.n}")
     env_kwargs = {"obs_type": args.obs_type, **_parse_kwargs(args.env_kwarg)}
     out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise SystemExit(f"{out} exists; pass --overwrite to replace it")
+    refuse_to_overwrite(out, args.overwrite)
     episodes = list(collect(args.env, args.n, seed=args.seed, env_kwargs=env_kwargs,
                             only_success=not args.keep_failures, workers=args.workers,
                             action_noise=args.action_noise))
@@ -73,6 +75,8 @@ def cmd_replay(args: argparse.Namespace) -> None:
     from imle_gym.demos.replay import replay
 
     ds = demos.load(args.file)
+    if not 0 <= args.demo < len(ds):
+        raise SystemExit(f"--demo {args.demo}: {args.file} holds demos 0..{len(ds) - 1}")
     if args.render and not args.video:
         args.video = f"replay_demo{args.demo}.mp4"
     report = replay(ds, args.demo, render=bool(args.video))
@@ -89,6 +93,9 @@ def cmd_replay(args: argparse.Namespace) -> None:
 def cmd_demo(args: argparse.Namespace) -> None:
     from imle_agents.report import main_job
 
+    if not args.minutes > 0 or args.episodes < 1:
+        raise SystemExit("--minutes must be positive and --episodes at least 1, got "
+                         f"{args.minutes:g} and {args.episodes}")
     main_job(args.out, args.demos, minutes=args.minutes, episodes=args.episodes, seed=args.seed)
 
 
@@ -104,8 +111,22 @@ def _checkpoint_class(path: str):
     return cls
 
 
+#: The file endings each export format is written under.
+EXPORT_SUFFIXES = {"onnx": (".onnx",), "torchscript": (".pt", ".pth", ".ts")}
+
+
 def cmd_export(args: argparse.Namespace) -> None:
-    agent = _checkpoint_class(args.checkpoint).load(args.checkpoint, device="cpu")
+    out = Path(args.out)
+    if out.suffix.lower() not in EXPORT_SUFFIXES[args.format]:
+        raise SystemExit(f"-o {out}: a {args.format} file ends in "
+                         f"{' or '.join(EXPORT_SUFFIXES[args.format])}: rename it, or pass "
+                         "the --format it ends in")
+    refuse_to_overwrite(out, args.overwrite)
+    cls = _checkpoint_class(args.checkpoint)
+    if not hasattr(cls, "export"):
+        raise SystemExit(f"{args.checkpoint} holds a {cls.__name__}, which has no single-graph "
+                         "export: export the agent it was fine-tuned from instead")
+    agent = cls.load(args.checkpoint, device="cpu")
     path = agent.export(args.out, format=args.format, candidates=args.candidates)
     print(f"{args.format} policy: {path} (inputs and outputs: docs/agents.md, Export)")
 
@@ -118,7 +139,20 @@ def cmd_eval(args: argparse.Namespace) -> None:
     overrides = {} if args.consistency is None else {"consistency": args.consistency == "on"}
     if overrides and cls.__name__ != "IMLEAgent":
         raise SystemExit("--consistency applies to IMLE checkpoints only")
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
     agent = cls.load(args.checkpoint, **overrides)
+    if args.env and agent.env_id and args.env != agent.env_id:
+        import imle_gym
+
+        try:
+            space = imle_gym.make(args.env, **agent.env_kwargs).observation_space
+        except (TypeError, ValueError):  # the checkpoint's env options are not this env's
+            space = None
+        if space != agent.observation_space:
+            raise SystemExit(f"{args.checkpoint} was trained in {agent.env_id}, whose "
+                             f"observations {args.env}'s do not match: evaluate it in "
+                             f"{agent.env_id} (drop --env)")
     result = evaluate(agent, args.env, args.episodes, seed=args.seed, n_envs=args.n_envs,
                       record_episodes=4 if args.video else 0, async_envs=args.async_envs)
     print_table({Path(args.checkpoint).name: result})
@@ -163,8 +197,7 @@ def cmd_record(args: argparse.Namespace) -> None:
     from imle_gym.errors import InvalidInput
     from imle_gym.real.record import ExpertTeleop, MouseTeleop, record
 
-    if Path(args.out).exists() and not args.overwrite:
-        raise FileExistsError(f"{args.out} exists; pass --overwrite to replace it")
+    refuse_to_overwrite(args.out, args.overwrite)
     env = RealRobotEnv(args.robot, token=args.token, render_mode="rgb_array")
     try:
         info = env.server_info
@@ -206,7 +239,7 @@ def bench_suites() -> list[str]:
     from imle_agents import bench
 
     return sorted(m.name.replace("_", "-") for m in pkgutil.iter_modules(bench.__path__)
-                  if m.name != "common")
+                  if m.name not in bench.HELPERS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -246,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
     p.add_argument("--candidates", action="store_true",
                    help="export the batched candidate pass (consistency; IMLE and Flow)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing file")
     p.set_defaults(func=cmd_export)
 
     from imle_agents.finetune.cli import add_parser as add_finetune

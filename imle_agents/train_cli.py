@@ -10,9 +10,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 
@@ -20,7 +23,7 @@ def add_parser(sub, parse_kwargs) -> None:
     p = sub.add_parser("train", help="train an agent on a demo file")
     p.add_argument("--env", default=None, help="env id (default: the one the demos name)")
     p.add_argument("--demos", required=True)
-    p.add_argument("--agent", default="imle")
+    p.add_argument("--agent", default="imle", help="imle (default), diffusion, flow")
     p.add_argument("--policy", default=None, help="MlpPolicy | CnnPolicy | MultiInputPolicy")
     p.add_argument("--obs-type", default=None, help="train on these observations "
                    "(pixels, pixels_agent_pos): stored ones (imle render-obs), else "
@@ -35,7 +38,11 @@ def add_parser(sub, parse_kwargs) -> None:
     p.add_argument("--config", action="append", help="agent config key=value")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="folder for agent.zip and logs")
-    p.add_argument("--resume", default=None, help="checkpoint to continue training")
+    p.add_argument("--resume", default=None, help="checkpoint to continue training; "
+                   "--steps is then the total to reach (the checkpoint's steps count)")
+    p.add_argument("--save-every", type=float, default=10.0, metavar="MINUTES",
+                   help="also save OUT/agent.zip every MINUTES of training, so that a "
+                   "killed run loses at most that (0: only at the end; default 10)")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--log-interval", type=int, default=100)
     p.add_argument("--nproc", type=int, default=1,
@@ -46,11 +53,26 @@ def add_parser(sub, parse_kwargs) -> None:
 
 
 def agent_class(name: str):
+    """The trainable agent class ``name``; a checkpoint-only class (``steered``, an agent
+    fine-tuned by ``imle finetune``) is refused: it has no training config."""
     from imle_agents import AGENTS
 
-    if name not in AGENTS:
-        raise SystemExit(f"unknown agent {name!r}; choose one of {sorted(AGENTS)}")
+    trainable = sorted(n for n, c in AGENTS.items() if hasattr(c, "config_class"))
+    if name not in trainable:
+        what = ("is a fine-tuned checkpoint's class, made by imle finetune, not an agent "
+                "to train" if name in AGENTS else "is not an agent")
+        raise SystemExit(f"--agent {name!r} {what}; choose one of {', '.join(trainable)}")
     return AGENTS[name]
+
+
+def check_budget(args: argparse.Namespace) -> None:
+    """One line for a budget that would train nothing (or never end)."""
+    given = {"--steps": args.steps, "--epochs": args.epochs, "--minutes": args.minutes}
+    for flag, value in given.items():
+        if value is not None and not value > 0:
+            raise SystemExit(f"{flag} must be positive, got {value:g}")
+    if all(v is None for v in given.values()):
+        raise SystemExit("give a training budget: --steps N, --minutes M or --epochs E")
 
 
 def torchrun_command(argv: list[str], nproc: int) -> list[str]:
@@ -91,11 +113,14 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
     import imle_gym
     from imle_agents.common.observations import default_policy
     from imle_agents.common.presets import cpu_preset
-    from imle_agents.report import plot_training
     from imle_gym import demos as demo_store
 
     cls = agent_class(args.agent)
+    check_budget(args)
     ds = demo_store.load(args.demos)
+    if args.env and ds.env_id and args.env != ds.env_id:
+        raise SystemExit(f"{args.demos} holds demos of {ds.env_id}, not of {args.env}: drop "
+                         f"--env to train in the file's own env, or pass a file of {args.env}")
     env_id = args.env or ds.env_id
     if env_id is None:
         raise SystemExit("the demo file names no env: pass --env")
@@ -115,12 +140,93 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
         policy = args.policy or default_policy(env.observation_space)
         agent = cls(policy, env, seed=args.seed, device=args.device, verbose=args.verbose,
                     **config)
-    agent.learn(ds, n_steps=args.steps, n_epochs=args.epochs, max_minutes=args.minutes,
-                progress_bar=True, log_interval=args.log_interval)
+    steps = args.steps
+    if args.resume and steps is not None:
+        if agent.num_steps >= steps:
+            raise SystemExit(f"{args.resume} has trained {agent.num_steps} steps already: "
+                             f"pass a --steps above that (it is the total to reach)")
+        print(f"resuming at step {agent.num_steps}: {steps - agent.num_steps} more, to {steps}")
+        steps -= agent.num_steps
+    out.mkdir(parents=True, exist_ok=True)
+    saver = periodic_saver(checkpoint, args.save_every)
+    began = time.perf_counter()
+    try:
+        with terminate_as_interrupt():
+            agent.learn(ds, n_steps=steps, n_epochs=args.epochs, max_minutes=args.minutes,
+                        progress_bar=True, log_interval=args.log_interval, callback=saver)
+    except KeyboardInterrupt:
+        if not is_main_process():
+            raise SystemExit(130) from None
+        finish(agent, out, checkpoint)
+        again = with_flag([a for a in args.argv if a != "--overwrite"], "--resume",
+                          str(checkpoint))
+        if args.minutes is not None:  # the time that was left
+            left = args.minutes - (time.perf_counter() - began) / 60
+            again = with_flag(again, "--minutes", f"{max(left, 0.1):.1f}")
+        print(f"\ninterrupted at step {agent.num_steps}: saved {checkpoint}; go on with: "
+              f"imle {' '.join(again)}", file=sys.stderr)
+        raise SystemExit(130) from None
     if not is_main_process():  # every rank holds the same weights; rank 0 writes
         return
-    out.mkdir(parents=True, exist_ok=True)
+    finish(agent, out, checkpoint)
+    print(f"{agent.num_steps} steps; checkpoint {checkpoint}")
+
+
+def finish(agent, out: Path, checkpoint: Path) -> None:
+    """Write the checkpoint (atomically), the training log and its curve."""
+    from imle_agents.report import plot_training
+
+    if agent.num_steps == 0:
+        return
     agent.save(checkpoint)
     (out / "train_log.json").write_text(json.dumps(agent.logs, indent=2))
-    plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
-    print(f"{agent.num_steps} steps; checkpoint {checkpoint}")
+    if agent.logs:
+        plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
+
+
+def with_flag(argv: list[str], flag: str, value: str) -> list[str]:
+    """``argv`` with ``flag value`` in place of any earlier value of that flag."""
+    rest, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == flag:
+            skip = True
+        elif not arg.startswith(flag + "="):
+            rest.append(arg)
+    return [*rest, flag, value]
+
+
+def periodic_saver(checkpoint: Path, minutes: float):
+    """A training callback that saves the agent every ``minutes`` (None for 0)."""
+    from imle_agents.common.distributed import is_main_process
+
+    if minutes < 0:
+        raise SystemExit(f"--save-every must be 0 or more minutes, got {minutes:g}")
+    if minutes == 0:
+        return None
+    last = [time.perf_counter()]
+
+    def save(agent) -> None:
+        if time.perf_counter() - last[0] >= 60.0 * minutes and is_main_process():
+            agent.save(checkpoint)
+            last[0] = time.perf_counter()
+
+    return save
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt():
+    """SIGTERM (``kill``) handled as Ctrl-C is, so that either one keeps the run."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -9,7 +9,8 @@ import warnings  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-torch.set_num_threads(2)
+# IMLE_TEST_THREADS=1 leaves a core to a training running beside the tests.
+torch.set_num_threads(int(os.environ.get("IMLE_TEST_THREADS", "2")))
 warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
 warnings.filterwarnings("ignore", message=".*render_mode.*human.*")
 

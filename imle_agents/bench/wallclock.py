@@ -57,6 +57,26 @@ SUCCESS = {"ur3": "both-blocks success"}
 EVENTS = {"ur3": "goals"}
 
 
+def make_agent(kind: str, config: dict, demos, seed: int, device: str):
+    """The suites' agent: ``kind`` with the CPU preset under ``config``, in the demos' env.
+    Returns the agent and the whole config (recorded with each run: the preset may
+    change)."""
+    env = imle_gym.make(demos.env_id, **demos.env_kwargs)
+    cls = AGENTS[kind]
+    config = {**cpu_preset(cls), **config}
+    return cls("MlpPolicy", env, seed=seed, device=device, **config), config
+
+
+def train(agent, demos, minutes: float | None = None, steps: int | None = None,
+          callback=None) -> float:
+    """Train for ``minutes`` of wall clock (LR schedule sized to it) or ``steps``
+    gradient steps; returns the seconds it took."""
+    start = time.perf_counter()
+    agent.learn(demos, n_steps=steps, max_minutes=minutes, callback=callback,
+                progress_bar=True, log_interval=500)
+    return time.perf_counter() - start
+
+
 def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: int,
              episodes: int, device: str, save_to: Path | None = None) -> dict:
     """Train one agent for ``minutes`` of wall clock, then score it (not timed).
@@ -64,14 +84,9 @@ def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: in
     ``save_to``: also save the trained agent there (a zip ``imle eval`` and
     ``imle finetune`` take), so that a long run is not trained twice.
     """
-    env = imle_gym.make(demos.env_id, **demos.env_kwargs)
-    cls = AGENTS[kind]
-    config = {**cpu_preset(cls), **config}  # recorded whole: the preset may change
-    agent = cls("MlpPolicy", env, seed=seed, device=device, **config)
+    agent, config = make_agent(kind, config, demos, seed, device)
     print(f"\n{name}: {minutes:g} min, seed {seed}")
-    start = time.perf_counter()
-    agent.learn(demos, max_minutes=minutes, progress_bar=True, log_interval=500)
-    trained = time.perf_counter() - start
+    trained = train(agent, demos, minutes=minutes)
     if save_to is not None:
         agent.save(save_to)
     result = evaluate(agent, n_episodes=episodes)

@@ -40,6 +40,13 @@ class StepBudgetClock:
     def deadline(self) -> float:
         return self._t0 + self.seconds
 
+    def exclude(self, seconds: float) -> None:
+        """Leave ``seconds`` (spent on something else, such as an evaluation during
+        training) out of the budget and out of the measured step rate."""
+        self._t0 += seconds
+        if self._t_warm is not None:
+            self._t_warm += seconds
+
     def update(self, step: int, now: float) -> int:
         """The planned step count after ``step`` steps, at time ``now`` (perf_counter)."""
         left = self.deadline - now

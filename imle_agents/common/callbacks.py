@@ -73,18 +73,70 @@ class FunctionCallback(BaseCallback):
         return self.fn(self.agent) is not False
 
 
-class TimeLimitCallback(BaseCallback):
-    """Stops training once ``minutes`` of wall clock have passed."""
+class TimedEvalCallback(BaseCallback):
+    """Call ``evaluate(agent) -> dict`` every ``every_minutes`` of training time (or every
+    ``every_steps`` gradient steps) and once more when training ends; each result is kept
+    in ``history`` with the step and the training minutes it was taken at.
 
-    def __init__(self, minutes: float) -> None:
+    Training time leaves the evaluations out: under ``learn(max_minutes=...)`` the
+    budget's clock is paused for them, so a run evaluated ten times trains as long as
+    one evaluated once. ``done_minutes`` / ``history`` continue an earlier part of the
+    same run (a resumed checkpoint); ``after_each(callback)`` runs after every record
+    (for example to save the run so far).
+    """
+
+    def __init__(self, evaluate: Callable[[Any], dict], every_minutes: float | None = None,
+                 every_steps: int | None = None, done_minutes: float = 0.0,
+                 history: list[dict] | None = None,
+                 after_each: Callable[[TimedEvalCallback], None] | None = None) -> None:
         super().__init__()
-        self.seconds = minutes * 60
+        if (every_minutes is None) == (every_steps is None):
+            raise ValueError("give one of every_minutes or every_steps")
+        self.evaluate, self.after_each = evaluate, after_each
+        self.every_minutes, self.every_steps = every_minutes, every_steps
+        self.done_seconds = 60.0 * done_minutes
+        self.history = list(history or [])
+        self._next = len(self.history) + 1  # the next evaluation's number
 
     def _on_training_start(self) -> None:
+        run = self.locals.get("run")
+        self.clock = getattr(run, "clock", None)
         self.start = time.perf_counter()
+        self.excluded = 0.0
+
+    @property
+    def train_minutes(self) -> float:
+        """Minutes trained so far, over every part of the run, evaluations left out."""
+        now = time.perf_counter()
+        return (self.done_seconds + now - self.start - self.excluded) / 60.0
+
+    def _due(self) -> bool:
+        if self.every_steps is not None:
+            return self.num_steps >= self._next * self.every_steps
+        return self.train_minutes >= self._next * self.every_minutes
 
     def _on_step(self) -> bool:
-        return time.perf_counter() - self.start < self.seconds
+        if self._due():
+            self.record()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.num_steps = self.agent.num_steps
+        if not self.history or self.history[-1]["step"] != self.num_steps:
+            self.record()
+
+    def record(self) -> None:
+        began = time.perf_counter()
+        entry = {"step": self.num_steps, "train_minutes": round(self.train_minutes, 4)}
+        entry.update(self.evaluate(self.agent))
+        self.history.append(entry)
+        self._next = len(self.history) + 1
+        if self.after_each is not None:
+            self.after_each(self)
+        spent = time.perf_counter() - began
+        self.excluded += spent
+        if self.clock is not None:
+            self.clock.exclude(spent)
 
 
 class EvalCallback(BaseCallback):

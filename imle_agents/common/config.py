@@ -70,7 +70,26 @@ class AgentConfig:
         if unknown:
             raise InvalidConfig(f"unknown config key(s) {unknown} for {cls.__name__}; "
                                 f"valid keys: {sorted(known)}")
+        defaults = {f.name: f.default for f in fields(cls)}
+        for key, value in kwargs.items():
+            _check_kind(key, defaults[key], value)
         return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def _check_kind(key: str, default: Any, value: Any) -> None:
+    """Refuse a value of another kind than the key's default (a list key given a string,
+    a number given text), naming the form it takes: ``down_dims=[64,128,256]``."""
+    if isinstance(default, tuple | list):
+        ok, form = isinstance(value, tuple | list), f"a list, like {key}={list(default)}"
+    elif isinstance(default, bool):
+        ok, form = isinstance(value, bool), f"true or false, like {key}={str(default).lower()}"
+    elif isinstance(default, int | float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        form = f"a number, like {key}={default}"
+    else:
+        return
+    if not ok:
+        raise InvalidConfig(f"config key {key} takes {form}; got {value!r}")

@@ -38,6 +38,7 @@ import numpy as np
 from imle_gym.demos import video
 from imle_gym.demos.episode import Episode
 from imle_gym.demos.store import DemoFileError
+from imle_gym.errors import refuse_to_overwrite
 
 VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -254,8 +255,7 @@ def import_lerobot(root: str | os.PathLike, out: str | os.PathLike, env_id: str 
     from imle_gym import demos
 
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass overwrite=True (or --overwrite) to replace it")
+    refuse_to_overwrite(out, overwrite)
     episodes, info = read_lerobot(root)
     attrs = {"fps": float(info["fps"]), "source": f"LeRobot {info['codebase_version']}: {root}"}
     if info.get("robot_type"):
@@ -274,8 +274,7 @@ def export_lerobot(demo_file: str | os.PathLike, out: str | os.PathLike,
     from imle_gym.demos.lerobot_writer import write_dataset
 
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass overwrite=True (or --overwrite) to replace it")
+    refuse_to_overwrite(out, overwrite)
     ds = demos.load(demo_file)
     fps = fps or _fps_of(ds)
     keys = obs_keys or _default_export_keys(ds.episodes[0].obs)

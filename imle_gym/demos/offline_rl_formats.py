@@ -29,6 +29,7 @@ import numpy as np
 
 from imle_gym.demos.episode import Episode
 from imle_gym.demos.store import DemoFileError
+from imle_gym.errors import refuse_to_overwrite
 
 KITCHEN = "imle/Kitchen-v0"
 
@@ -249,8 +250,7 @@ def import_offline(source: str | os.PathLike, out: str | os.PathLike, fmt: str,
     from imle_gym import demos
 
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass overwrite=True (or --overwrite) to replace it")
+    refuse_to_overwrite(out, overwrite)
     reader = {"d4rl": read_d4rl, "minari": read_minari}[fmt]
     episodes, found_id, found_kwargs = reader(source)
     return demos.save(out, episodes, env_id or found_id, env_kwargs or found_kwargs,

@@ -30,7 +30,7 @@ import h5py
 import numpy as np
 from tqdm.auto import tqdm
 
-from imle_gym.errors import InvalidInput
+from imle_gym.errors import InvalidInput, refuse_to_overwrite
 
 RENDERED_ATTR = "rendered_obs"
 CACHE_BYTES = 2 << 30  # in-memory renders kept per process (least recently used go first)
@@ -140,8 +140,8 @@ def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos"
 
     src = Path(path)
     target = Path(out) if out is not None else src
-    if target != src and target.exists() and not overwrite:
-        raise FileExistsError(f"{target} exists; pass overwrite=True (--overwrite) to replace it")
+    if target != src:
+        refuse_to_overwrite(target, overwrite)
     meta = store.read_meta(src)
     env_id, _ = demo_dataset.gym_env_of(meta)
     if not env_id:

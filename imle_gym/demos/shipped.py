@@ -14,14 +14,26 @@ SHIPPED = {
     "pusht": ("pusht/pusht_expert_200.hdf5", "imle/PushT-v0", 200),
     "ur3": ("ur3_block_push/ur3_expert_200.hdf5", "imle/UR3BlockPush-v0", 200),
     "kitchen": ("kitchen/kitchen_expert_200.hdf5", "imle/Kitchen-v0", 200),
+    "lift": ("robomimic/lift_expert_200.hdf5", "imle/Lift-v0", 200),
+    "can": ("robomimic/can_expert_200.hdf5", "imle/Can-v0", 200),
+    "square": ("robomimic/square_expert_100.hdf5", "imle/Square-v0", 100),
 }
+#: Tasks registered as envs with no scripted expert yet, so no shipped demos: a user
+#: brings a file (robomimic's own downloads load unchanged).
+NOT_SHIPPED = {"toolhang": "imle/ToolHang-v0", "transport": "imle/Transport-v0"}
 
 
 def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
-    """The path of a shipped demo file (``"pusht"``, ``"ur3"`` or ``"kitchen"``)."""
-    if name not in SHIPPED:
-        from imle_gym.errors import MissingKey
+    """The path of a shipped demo file (``"pusht"``, ``"ur3"``, ``"kitchen"``, ``"lift"``,
+    ``"can"`` or ``"square"``)."""
+    from imle_gym.errors import MissingKey
 
+    if name in NOT_SHIPPED:
+        raise MissingKey(
+            f"no demos of {NOT_SHIPPED[name]} ship here (it has no scripted expert yet): "
+            f"use a file of your own, for example robomimic's {name} dataset, which loads "
+            "unchanged")
+    if name not in SHIPPED:
         raise MissingKey(f"no shipped demos named {name!r}; choose one of {sorted(SHIPPED)}")
     relative, env_id, n = SHIPPED[name]
     path = DATASETS / relative

@@ -30,7 +30,7 @@ import numpy as np
 
 from imle_gym.demos import robomimic_layout
 from imle_gym.demos.episode import Episode
-from imle_gym.errors import InvalidInput, MissingKey
+from imle_gym.errors import InvalidInput, MissingKey, refuse_to_overwrite
 
 GYM_TYPE, ROBOSUITE_TYPE = 2, 1
 _DEMO_NAME = re.compile(r"^demo_(\d+)$")
@@ -64,10 +64,7 @@ class DemoWriter:
         attrs: dict[str, Any] | None = None,
     ) -> None:
         self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise FileExistsError(
-                f"{self.path} exists; pass overwrite=True (or --overwrite) to replace it"
-            )
+        refuse_to_overwrite(self.path, overwrite)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self._file = h5py.File(self.partial, "w")

@@ -1,4 +1,5 @@
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -25,8 +26,9 @@ def test_info_on_a_bad_file_explains(tmp_path, capsys):
 def test_collect_train_eval_replay(tmp_path, capsys):
     demos = tmp_path / "d.hdf5"
     main(["collect", "-n", "2", "-o", str(demos), "--workers", "1", "--seed", "3"])
-    with pytest.raises(SystemExit, match="--overwrite"):
+    with pytest.raises(SystemExit):
         main(["collect", "-n", "2", "-o", str(demos), "--workers", "1"])
+    assert "exists; pass --overwrite" in capsys.readouterr().err
     main(["replay", str(demos), "--demo", "1"])
     assert "max state error 0" in capsys.readouterr().out
     out = tmp_path / "run"
@@ -57,7 +59,7 @@ def test_help_names_every_command_and_every_bench_suite(capsys):
                              "export-demos", "render-obs"}
     help_text = "".join(commands["bench"].format_help().split())  # wrapped at hyphens
     for script in Path(bench.__path__[0]).glob("*.py"):
-        if script.stem not in ("common", "__init__"):
+        if script.stem not in {*bench.HELPERS, "__init__"}:
             assert script.stem.replace("_", "-") in help_text
 
 
@@ -83,3 +85,121 @@ def test_export_command_writes_onnx_and_torchscript(tmp_path, capsys):
     assert (tmp_path / "policy.onnx").stat().st_size > 10_000
     assert (tmp_path / "policy.pt").stat().st_size > 10_000
     assert "onnx policy" in capsys.readouterr().out
+    # A format the name does not say, or an existing file, is refused before any work.
+    with pytest.raises(SystemExit, match="a torchscript file ends in .pt"):
+        main(["export", str(ckpt), "-o", str(tmp_path / "x.onnx"), "--format", "torchscript"])
+    before = (tmp_path / "policy.onnx").stat().st_mtime_ns
+    with pytest.raises(SystemExit):
+        main(["export", str(ckpt), "-o", str(tmp_path / "policy.onnx")])
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "policy.onnx").stat().st_mtime_ns == before
+    main(["export", str(ckpt), "-o", str(tmp_path / "policy.onnx"), "--overwrite"])
+
+
+TINY = ["--config", "down_dims=[16,32]", "--config", "n_groups=4", "--config", "n_samples=4"]
+
+
+@pytest.fixture(scope="module")
+def five_demos(tmp_path_factory):
+    from imle_gym import demos
+
+    path = tmp_path_factory.mktemp("demos") / "five.hdf5"
+    ds = demos.load(SHIPPED_PUSHT).subset(5, seed=0)
+    demos.save(path, list(ds.episodes), ds.env_id, ds.env_kwargs)
+    return path
+
+
+def test_an_interrupted_train_keeps_its_steps_and_resumes_to_the_same_total(
+        tmp_path, capsys, monkeypatch, five_demos):
+    from imle_agents import train_cli
+
+    out = tmp_path / "run"
+    argv = ["train", "--demos", str(five_demos), "--steps", "12", "--out", str(out), *TINY]
+
+    def interrupt_at_step_5(checkpoint, minutes):
+        def stop(agent):
+            if agent.num_steps == 5:
+                raise KeyboardInterrupt
+        return stop
+
+    with monkeypatch.context() as patched:
+        patched.setattr(train_cli, "periodic_saver", interrupt_at_step_5)
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+    assert stop.value.code == 130
+    err = capsys.readouterr().err
+    assert "interrupted at step 5" in err and "Traceback" not in err
+    again = err.split("go on with: imle ", 1)[1].split()
+    assert again[-2:] == ["--resume", str(out / "agent.zip")]
+    main(again)  # the printed command, as a user would paste it
+    assert "resuming at step 5: 7 more, to 12" in capsys.readouterr().out
+    from imle_agents import IMLEAgent
+
+    assert IMLEAgent.load(out / "agent.zip").num_steps == 12  # as if never interrupted
+    with pytest.raises(SystemExit, match="trained 12 steps already"):
+        main(again)
+
+
+def test_sigterm_is_handled_as_ctrl_c():
+    import os
+    import signal
+    import time
+
+    from imle_agents.train_cli import terminate_as_interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt), terminate_as_interrupt():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+    assert signal.getsignal(signal.SIGTERM) is before  # put back afterwards
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["--steps", "-5"], "--steps must be positive, got -5"),
+    (["--minutes", "0"], "--minutes must be positive, got 0"),
+    (["--minutes", "-1"], "--minutes must be positive, got -1"),
+    ([], "give a training budget"),
+    (["--steps", "3", "--agent", "steered"], "fine-tuned checkpoint's class"),
+    (["--steps", "3", "--agent", "gan"], "'gan' is not an agent; choose one of diffusion"),
+])
+def test_train_refuses_what_would_train_nothing(tmp_path, argv, named, five_demos):
+    import imle_agents.finetune.steered  # noqa: F401  - registers the steered class
+
+    with pytest.raises(SystemExit, match=named):
+        main(["train", "--demos", str(five_demos), "--out", str(tmp_path / "r"), *argv])
+    assert not (tmp_path / "r" / "agent.zip").exists()
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["demo", "--minutes", "0"], "--minutes must be positive"),
+    (["eval", str(Path(__file__).resolve().parent.parent / "data/pusht_imle_format1.zip"),
+      "--episodes", "0"], "--episodes must be at least 1"),
+])
+def test_demo_and_eval_refuse_empty_budgets(argv, named):
+    with pytest.raises(SystemExit, match=named):
+        main(argv)
+
+
+def test_a_file_or_checkpoint_of_another_env_is_refused_by_name(tmp_path, five_demos):
+    with pytest.raises(SystemExit, match="holds demos of imle/PushT-v0, not of "
+                                         "imle/UR3BlockPush-v0"):
+        main(["train", "--demos", str(five_demos), "--env", "imle/UR3BlockPush-v0",
+              "--steps", "1", "--out", str(tmp_path / "r")])
+    ckpt = Path(__file__).resolve().parent.parent / "data/pusht_imle_format1.zip"
+    with pytest.raises(SystemExit, match="trained in imle/PushT-v0"):
+        main(["eval", str(ckpt), "--env", "imle/UR3BlockPush-v0", "--episodes", "1"])
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["collect", "-n", "-2", "-o", "never.hdf5"], "-n must be at least 1"),
+    (["replay", str(SHIPPED_PUSHT), "--demo", "300"], "holds demos 0..199"),
+    (["train", "--demos", str(SHIPPED_PUSHT), "--steps", "1", "--out", "never",
+      "--config", "down_dims=32,64"], "down_dims takes a list, like down_dims=\\[256, 512"),
+])
+def test_bad_numbers_get_one_line_naming_the_fix(argv, named, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    message = str(stop.value.code) + capsys.readouterr().err
+    assert re.search(named, message), message
+    assert not list(tmp_path.iterdir())  # nothing written

@@ -1,0 +1,179 @@
+"""Table II of the paper from the runs of ``imle bench paper``, each cell beside the
+paper's figure; the consistency comparison; success against training time.
+
+The paper's figures are in ``paper_table2.json`` beside this module (its source and
+metric are named in the file). A cell is "max / last-3": per run, the best success rate
+over its evaluations and the mean of its last three, each averaged over training seeds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from imle_agents.bench.common import markdown_table
+
+PAPER = json.loads((Path(__file__).with_name("paper_table2.json")).read_text())
+TASK_LABELS = {"pusht": "Push-T", "ur3": "UR3 Block Push", "kitchen": "Kitchen",
+               "lift": "Lift", "can": "Can", "square": "Square", "toolhang": "Tool Hang",
+               "transport": "Transport"}
+ROW_LABELS = {"imle": "IMLE Policy", "imle_no_consistency": "IMLE Policy (w/out consistency)",
+              "diffusion": "Diffusion Policy (DDPM 100)", "flow": "Flow Matching (1 step)"}
+REGIME_LABELS = {"full": "100% dataset", "20": "20 demos"}
+#: How our data differs from the paper's, per task (the table's notes).
+OUR_DATA = {"pusht": "200 scripted-expert demos", "ur3": "200 scripted-expert demos",
+            "kitchen": "200 scripted-expert demos (four tasks each)",
+            "lift": "200 scripted-expert demos", "can": "200 scripted-expert demos",
+            "square": "100 scripted-expert demos", "toolhang": "no shipped demos",
+            "transport": "no shipped demos"}
+
+
+def max_last3(history: list[dict], row: str) -> tuple[float, float]:
+    """One run's best success over its evaluations, and the mean of the last three."""
+    rates = [entry["rows"][row]["success"] for entry in history]
+    return max(rates), float(np.mean(rates[-3:]))
+
+
+def load_runs(folder: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(folder.glob("*_seed*.json"))]
+
+
+def cells(runs: list[dict]) -> dict[tuple[str, str, str], dict]:
+    """(regime, row, task) -> mean max, mean last-3 and the seeds, over its runs."""
+    grouped: dict[tuple[str, str, str], list[tuple[float, float, int]]] = {}
+    for r in runs:
+        for row in r["evaluations"][0]["rows"] if r["evaluations"] else []:
+            grouped.setdefault((r["regime"], row, r["task"]), []).append(
+                (*max_last3(r["evaluations"], row), r["seed"]))
+    return {key: {"max": float(np.mean([m for m, _, _ in v])),
+                  "last3": float(np.mean([last for _, last, _ in v])),
+                  "seeds": sorted(s for _, _, s in v)} for key, v in grouped.items()}
+
+
+def paper_cell(regime: str, row: str, task: str) -> str:
+    figure = PAPER[regime][row].get(task)
+    return "-" if figure is None else f"{figure[0]:.2f}/{figure[1]:.2f}"
+
+
+def table(runs: list[dict], skipped: list[str]) -> str:
+    """Table II's layout: one column a task, a block a regime, a row a policy."""
+    measured = cells(runs)
+    tasks = PAPER["tasks"]
+    header = ["policy: ours (paper)", *[TASK_LABELS[t] for t in tasks]]
+    rows = []
+    for regime in ("full", "20"):
+        rows.append([f"**{REGIME_LABELS[regime]}**", *[""] * len(tasks)])
+        for row in ROW_LABELS:
+            line = [ROW_LABELS[row]]
+            for task in tasks:
+                cell = measured.get((regime, row, task))
+                ours = "not run" if cell is None else f"{cell['max']:.2f}/{cell['last3']:.2f}"
+                line.append(f"{ours} ({paper_cell(regime, row, task)})")
+            rows.append(line)
+    text = markdown_table(header, rows)
+    budgets = {}
+    for r in runs:
+        budgets.setdefault(r["task"], r["budget"])
+    seeds = sorted({r["seed"] for r in runs})
+    machines = sorted({r["machine"]["cpu"] for r in runs})
+    first = runs[0] if runs else {"evals": "-", "episodes": "-"}
+    text += (
+        "\n\nOurs: success rate, max over evaluations / mean of the last 3, averaged over "
+        f"training seeds {seeds}; each run evaluated {first['evals']} times on "
+        f"{first['episodes']} test episodes (seeds 100000+), evaluation time left out of "
+        "the budget. Budgets: " + (", ".join(
+            f"{t} {_budget(b)}" for t, b in budgets.items()) or "none run") + ". Machine: "
+        + (", ".join(machines) or "-") + f". In brackets: {PAPER['source']} ({PAPER['metric']}).")
+    text += "\n\nData: " + "; ".join(
+        f"{TASK_LABELS[t]}: ours {OUR_DATA[t]}, the paper's {PAPER['data'][t]}" for t in tasks)
+    text += ". The 20-demo block trains every method on the same 20 demos (a fixed draw)."
+    if skipped:
+        text += "\n\nNot run here: " + "; ".join(skipped) + "."
+    return text
+
+
+def _budget(budget: dict) -> str:
+    if "minutes" in budget:
+        return f"{budget['minutes']:g} min"
+    return f"{budget['steps']:,} steps"
+
+
+def consistency_table(runs: list[dict]) -> str:
+    """IMLE with and without temporal consistency, paired (one agent, both inferences)."""
+    measured = cells(runs)
+    rows = []
+    for (regime, row, task), cell in sorted(measured.items()):
+        other = measured.get((regime, "imle_no_consistency", task))
+        if row != "imle" or other is None:
+            continue
+        rows.append([TASK_LABELS[task], REGIME_LABELS[regime],
+                     f"{cell['max']:.2f}/{cell['last3']:.2f}",
+                     f"{other['max']:.2f}/{other['last3']:.2f}",
+                     f"{cell['last3'] - other['last3']:+.2f}",
+                     f"{_paper_gain(regime, task)}", len(cell["seeds"])])
+    if not rows:
+        return ""
+    return markdown_table(["task", "demos", "with consistency", "without", "gain (last-3)",
+                           "paper's gain (last-3)", "seeds"], rows)
+
+
+def _paper_gain(regime: str, task: str) -> str:
+    on, off = PAPER[regime]["imle"].get(task), PAPER[regime]["imle_no_consistency"].get(task)
+    return "-" if on is None or off is None else f"{on[1] - off[1]:+.2f}"
+
+
+def plot(path: Path, runs: list[dict]) -> None:
+    """Success against training minutes per task: a line per policy and regime, mean
+    over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t in PAPER["tasks"] if any(r["task"] == t for r in runs)]
+    if not tasks:
+        return
+    cols = min(4, len(tasks))
+    n_rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(n_rows, cols, figsize=(3.6 * cols, 3.0 * n_rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        for regime, style in (("full", "-"), ("20", "--")):
+            for i, row in enumerate(ROW_LABELS):
+                here = [r for r in runs if r["task"] == task and r["regime"] == regime
+                        and r["evaluations"] and row in r["evaluations"][0]["rows"]]
+                if not here:
+                    continue
+                curves = [[(e["train_minutes"], e["rows"][row]["success"])
+                           for e in r["evaluations"]] for r in here]
+                n = min(len(c) for c in curves)
+                xs = np.mean([[p[0] for p in c[:n]] for c in curves], axis=0)
+                ys = np.mean([[p[1] for p in c[:n]] for c in curves], axis=0)
+                ax.plot(xs, ys, style, marker="o", ms=3, color=f"C{i}",
+                        label=f"{ROW_LABELS[row]}, {REGIME_LABELS[regime]}")
+        ax.set_title(TASK_LABELS[task])
+        ax.set(xlabel="training minutes", ylabel="success", ylim=(0, 1))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def summarise(folder: Path, skipped: list[str] | None = None) -> str:
+    """Write ``<folder>.md`` (Table II and the consistency comparison) and ``<folder>.png``
+    beside the folder of runs; returns the markdown."""
+    runs = load_runs(folder)
+    text = table(runs, skipped or [])
+    pairs = consistency_table(runs)
+    if pairs:
+        text += "\n\nTemporal consistency, paired on each trained IMLE agent:\n\n" + pairs
+    out = folder.parent / f"{folder.name}.md"
+    out.write_text(text + "\n")
+    plot(folder.parent / f"{folder.name}.png", runs)
+    print(text)
+    print(f"\nwritten: {out}, {out.with_suffix('.png')}")
+    return text

@@ -1,0 +1,147 @@
+"""``imle bench paper``: the paper's Table II grid runs end to end, resumes (a finished run
+is skipped, a cut run goes on from its last evaluation), refuses bad input by name, and
+its table puts the paper's figure beside each of ours."""
+
+import json
+import sys
+import time
+
+import pytest
+
+from imle_agents.bench import paper, paper_table
+from imle_agents.common.callbacks import TimedEvalCallback
+
+
+def bench(monkeypatch, *argv):
+    monkeypatch.setattr(sys, "argv", ["paper", *argv])
+    paper.main()
+
+
+def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    args = ["--tasks", "pusht", "--regimes", "20", "--methods", "imle", "--minutes", "0.2",
+            "--episodes", "4", "--evals", "2", "--out", str(out)]
+    bench(monkeypatch, *args)
+    saved = json.loads((out / "paper" / "pusht_20_imle_seed0.json").read_text())
+    assert saved["n_demos"] == 20 and saved["budget"] == {"minutes": 0.2}
+    assert len(saved["evaluations"]) == 2
+    first = saved["evaluations"][0]
+    assert set(first["rows"]) == {"imle", "imle_no_consistency"}  # one agent, both rows
+    assert 0 < first["train_minutes"] < saved["evaluations"][1]["train_minutes"]
+    assert not list((out / "paper" / "partial").iterdir())  # the finished run's part is gone
+    text = (out / "paper.md").read_text()
+    assert "(0.10/0.07)" in text and "not run (0.59/0.54)" in text  # the paper's beside
+    assert (out / "paper.png").exists()
+    with pytest.raises(SystemExit, match="--resume"):
+        bench(monkeypatch, *args)
+    monkeypatch.setattr(paper, "run", lambda *a, **k: pytest.fail("trained again"))
+    bench(monkeypatch, *args, "--resume")
+    # Another budget for a task already run here would mix results: refused by name.
+    with pytest.raises(SystemExit, match="pusht was run .* minutes 0.2 \\(asked: 0.3\\)"):
+        bench(monkeypatch, *args[:7], "0.3", *args[8:], "--resume")
+    with pytest.raises(SystemExit, match="episodes = 4, not 5"):
+        bench(monkeypatch, *args[:9], "5", *args[10:], "--resume")
+
+
+def test_a_cut_run_resumes_from_its_last_evaluation(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    args = ["--tasks", "pusht", "--regimes", "20", "--methods", "flow", "--steps", "6",
+            "--evals", "2", "--episodes", "2", "--out", str(out)]
+    real_scorer, calls = paper.scorer, []
+
+    def cut_at_second(method, episodes):
+        score = real_scorer(method, episodes)
+
+        def scored(agent):
+            calls.append(agent.num_steps)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+            return score(agent)
+        return scored
+
+    monkeypatch.setattr(paper, "scorer", cut_at_second)
+    with pytest.raises(SystemExit) as stop:
+        bench(monkeypatch, *args)
+    assert stop.value.code == 130
+    part = json.loads((out / "paper" / "partial" / "pusht_20_flow_seed0.json").read_text())
+    assert [e["step"] for e in part["evaluations"]] == [3]
+    bench(monkeypatch, *args, "--resume")
+    saved = json.loads((out / "paper" / "pusht_20_flow_seed0.json").read_text())
+    assert [e["step"] for e in saved["evaluations"]] == [3, 6]  # 3 steps more, not 6
+    assert saved["evaluations"][0] == part["evaluations"][0]
+    assert saved["gradient_steps"] == 6
+
+
+@pytest.mark.parametrize("flag, value, named", [
+    ("--tasks", "pusht,mars", "mars is not one of pusht, ur3, kitchen"),
+    ("--methods", "gan", "gan is not one of imle, diffusion, flow"),
+    ("--regimes", "50", "50 is not one of full, 20"),
+    ("--minutes", "-1", "must be positive"),
+    ("--minutes", "mars=3", "'mars' is not one of"),
+    ("--demos", "pusht", "task=FILE"),
+])
+def test_bad_choices_are_refused_with_the_valid_ones(tmp_path, monkeypatch, flag, value, named):
+    with pytest.raises(SystemExit, match=named):
+        bench(monkeypatch, flag, value, "--out", str(tmp_path))
+
+
+def test_a_demo_file_of_another_task_is_refused(tmp_path, monkeypatch):
+    from imle_gym.demos.shipped import shipped_demos
+
+    with pytest.raises(SystemExit, match="not of ur3's env 'imle/UR3BlockPush-v0'"):
+        bench(monkeypatch, "--tasks", "ur3", "--demos", f"ur3={shipped_demos('pusht')}",
+              "--out", str(tmp_path))
+
+
+def fake_run(task, regime, method, seed, successes):
+    evaluations = [{"step": 10 * (i + 1), "train_minutes": float(i + 1),
+                    "rows": {row: {"success": s[i]} for row, s in successes.items()}}
+                   for i in range(len(next(iter(successes.values()))))]
+    return {"task": task, "regime": regime, "method": method, "seed": seed,
+            "budget": {"minutes": 4}, "evals": 4, "episodes": 50,
+            "evaluations": evaluations, "machine": {"cpu": "test cpu"}}
+
+
+def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
+    folder = tmp_path / "paper"
+    folder.mkdir()
+    runs = [fake_run("can", "20", "imle", 0, {"imle": [0.2, 0.6, 0.4, 0.5],
+                                               "imle_no_consistency": [0.1, 0.3, 0.3, 0.3]}),
+            fake_run("can", "20", "imle", 1, {"imle": [0.4, 0.4, 0.4, 0.4],
+                                               "imle_no_consistency": [0.3, 0.3, 0.3, 0.3]}),
+            fake_run("can", "full", "diffusion", 0, {"diffusion": [0.9, 1.0, 0.9, 0.8]})]
+    for r in runs:
+        paper.write_json(folder / f"{r['task']}_{r['regime']}_{r['method']}_seed{r['seed']}.json",
+                         r)
+    text = paper_table.summarise(folder, ["lift needs robosuite: ..."])
+    # max over evaluations / mean of the last 3, averaged over the two seeds
+    assert "0.50/0.45 (0.50/0.41)" in text  # IMLE, Can, 20 demos: ours (paper)
+    assert "0.30/0.30 (0.44/0.40)" in text
+    assert "1.00/0.90 (0.99/0.98)" in text  # Diffusion, Can, all demos
+    assert "not run (-)" in text  # Kitchen has no 20-demo block in the paper
+    assert "training seeds [0, 1]" in text and "test cpu" in text and "can 4 min" in text
+    assert "Not run here: lift needs robosuite" in text
+    assert "| Can | 20 demos | 0.50/0.45 | 0.30/0.30 | +0.15 | +0.01 | 2 |" in text
+    assert (tmp_path / "paper.png").exists()
+
+
+def test_evaluations_are_left_out_of_a_time_budget(pusht_demos):
+    import imle_gym
+    from imle_agents import FlowMatchingAgent
+
+    agent = FlowMatchingAgent("MlpPolicy", imle_gym.make("imle/PushT-v0"), seed=0,
+                              down_dims=(16, 32), valid_fraction=0.0)
+
+    def slow_evaluation(agent):
+        time.sleep(0.5)
+        return {"steps": agent.num_steps}
+
+    callback = TimedEvalCallback(slow_evaluation, every_minutes=0.01)
+    start = time.perf_counter()
+    agent.learn(pusht_demos.subset(5, seed=0), max_minutes=0.04, callback=callback)
+    wall = time.perf_counter() - start
+    evaluations = len(callback.history)
+    assert evaluations >= 3
+    assert wall >= 0.04 * 60 + 0.5 * evaluations - 0.1  # trained the whole budget anyway
+    assert callback.history[-1]["train_minutes"] == pytest.approx(0.04, abs=0.01)
+    assert callback.history[-1]["step"] == agent.num_steps
