@@ -64,6 +64,10 @@ REQUIRES = {"pusht": ("pymunk", 'pip install -e ".[pusht]" -c constraints.txt'),
             "kitchen": ("gymnasium_robotics", 'pip install -e ".[kitchen]" -c constraints.txt'),
             **{t: ("robosuite", ROBOMIMIC_VENV)
                for t in ("lift", "can", "square", "toolhang", "transport")}}
+#: The shipped file a task trains on where it is not the task's own name: UR3's demos
+#: recorded with action noise (DART), 68-72% against 18-34% for the clean ones at 20
+#: minutes (docs/datasets.md).
+SHIPPED_FOR = {"ur3": "ur3_dart"}
 SMALL, SUBSET_SEED = 20, 0  # the 20-demo regime: the same draw for every method and seed
 QUICK = {"minutes": 2.0, "evals": 3, "episodes": 20}
 
@@ -181,7 +185,7 @@ def task_demos(task: str, user_files: dict[str, str]) -> Path:
     """The task's demo file: the user's (``--demos task=FILE``, of the task's env) or
     the shipped one."""
     if task not in user_files:
-        return shipped_demos(task)
+        return shipped_demos(SHIPPED_FOR.get(task, task))
     path = Path(user_files[task])
     if not path.exists():
         raise SystemExit(f"--demos: {path} does not exist")
@@ -299,7 +303,7 @@ def main() -> None:
                 skipped.append(why)
                 continue
             budget = {"steps": steps[task]} if steps else {"minutes": minutes[task]}
-            grid.check_task(task, {**budget, "demos": str(path)})
+            grid.check_task(task, {**budget, "demos": path.name})
             demos = demo_store.load(path)
             for regime in regimes:
                 subset = regime_demos(demos, regime)

@@ -23,7 +23,8 @@ ROW_LABELS = {"imle": "IMLE Policy", "imle_no_consistency": "IMLE Policy (w/out 
               "diffusion": "Diffusion Policy (DDPM 100)", "flow": "Flow Matching (1 step)"}
 REGIME_LABELS = {"full": "100% dataset", "20": "20 demos"}
 #: How our data differs from the paper's, per task (the table's notes).
-OUR_DATA = {"pusht": "200 scripted-expert demos", "ur3": "200 scripted-expert demos",
+OUR_DATA = {"pusht": "200 scripted-expert demos",
+            "ur3": "200 scripted-expert demos recorded with 1 cm action noise (DART)",
             "kitchen": "200 scripted-expert demos (four tasks each)",
             "lift": "200 scripted-expert demos", "can": "200 scripted-expert demos",
             "square": "100 scripted-expert demos", "toolhang": "no shipped demos",

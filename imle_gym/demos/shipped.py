@@ -13,19 +13,23 @@ DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 SHIPPED = {
     "pusht": ("pusht/pusht_expert_200.hdf5", "imle/PushT-v0", 200),
     "ur3": ("ur3_block_push/ur3_expert_200.hdf5", "imle/UR3BlockPush-v0", 200),
+    "ur3_dart": ("ur3_block_push/ur3_dart_200.hdf5", "imle/UR3BlockPush-v0", 200),
     "kitchen": ("kitchen/kitchen_expert_200.hdf5", "imle/Kitchen-v0", 200),
     "lift": ("robomimic/lift_expert_200.hdf5", "imle/Lift-v0", 200),
     "can": ("robomimic/can_expert_200.hdf5", "imle/Can-v0", 200),
     "square": ("robomimic/square_expert_100.hdf5", "imle/Square-v0", 100),
 }
+#: What else ``imle collect`` was given for a file.
+COLLECT_FLAGS = {"ur3_dart": " --action-noise 0.01"}
 #: Tasks registered as envs with no scripted expert yet, so no shipped demos: a user
 #: brings a file (robomimic's own downloads load unchanged).
 NOT_SHIPPED = {"toolhang": "imle/ToolHang-v0", "transport": "imle/Transport-v0"}
 
 
 def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
-    """The path of a shipped demo file (``"pusht"``, ``"ur3"``, ``"kitchen"``, ``"lift"``,
-    ``"can"`` or ``"square"``)."""
+    """The path of a shipped demo file (a name of :data:`SHIPPED`: ``"pusht"``, ``"ur3"``,
+    ``"ur3_dart"`` (UR3 recorded with action noise), ``"kitchen"``, ``"lift"``, ``"can"``,
+    ``"square"``)."""
     from imle_gym.errors import MissingKey
 
     if name in NOT_SHIPPED:
@@ -41,5 +45,6 @@ def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
         raise FileNotFoundError(
             f"{path} is not here: the shipped demos come with the source tree, not with an "
             f"installed wheel; make the same file with `imle collect --env {env_id} -n {n} "
-            f"-o {Path(relative).name} --seed 0`, or clone the repository")
+            f"-o {Path(relative).name} --seed 0{COLLECT_FLAGS.get(name, '')}`, or clone the "
+            "repository")
     return path

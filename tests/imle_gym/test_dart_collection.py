@@ -49,3 +49,20 @@ def test_clean_demos_store_no_executed_actions_and_bad_noise_is_refused():
     for bad in (-0.1, float("nan")):
         with pytest.raises(InvalidInput, match="action_noise"):
             next(collect(ENV_ID, 1, workers=1, progress_bar=False, action_noise=bad))
+
+
+def test_the_shipped_dart_file_is_the_documented_command_and_replays():
+    from imle_gym.demos.shipped import shipped_demos
+
+    ds = demos.load(shipped_demos("ur3_dart"))
+    assert len(ds) == 200 and ds.success_rate == 1.0
+    assert {e.attrs["action_noise"] for e in ds.episodes} == {0.01}
+    assert all(e.executed_actions is not None for e in ds.episodes)
+    seeds = [int(e.attrs["seed"]) for e in ds.episodes]
+    assert sorted(set(range(202)) - set(seeds)) == [130, 170]  # as the card says
+    # Its first demo is what `imle collect ... --seed 0 --action-noise 0.01` records.
+    again = run_episode(ENV_ID, seeds[0], {"obs_type": "state"}, action_noise=0.01)
+    np.testing.assert_array_equal(again.executed_actions, ds[0].executed_actions)
+    for index in (0, 77, 199):
+        report = replay(ds, index)
+        assert report.max_state_error < 1e-9 and report.replayed_success
