@@ -4,8 +4,11 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import json  # noqa: E402
 import warnings  # noqa: E402
 
+import h5py  # noqa: E402
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
@@ -15,9 +18,23 @@ warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
 warnings.filterwarnings("ignore", message=".*render_mode.*human.*")
 
 
+from imle_gym.demos import DemoDataset, Episode  # noqa: E402
 from imle_gym.demos.shipped import shipped_demos  # noqa: E402
 
 SHIPPED_PUSHT = shipped_demos("pusht")
+
+
+def wait_until(condition, timeout: float = 30.0, poll: float = 0.01) -> bool:
+    """Wait for ``condition()`` to hold (an event in another thread or process) instead
+    of sleeping a fixed time; returns whether it held before ``timeout`` seconds."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(poll)
+    return True
 
 
 @pytest.fixture(scope="session")
@@ -25,6 +42,67 @@ def pusht_demos():
     from imle_gym import demos
 
     return demos.load(SHIPPED_PUSHT)
+
+
+# -- helpers shared by test modules ----------------------------------------------------
+def toy_modes(n=20, minority=4, seed=0):
+    """1-D conditional toy: a = 1 + 0.3 o (80% of demos) or a = -1 + 0.3 o (20%)."""
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(-1, 1, n)
+    mode = np.arange(n) < n - minority
+    a = np.where(mode, 1 + 0.3 * o, -1 + 0.3 * o)
+    episodes = [Episode(actions=np.array([[a[i]]], np.float32),
+                        obs={"x": np.array([[o[i]]], np.float32)}, name=f"demo_{i}")
+                for i in range(n)]
+    return DemoDataset(episodes)
+
+
+# A controller block exactly as robomimic's published files (robosuite <= 1.4) store it.
+OLD_CONTROLLER_JSON = """{"type": "OSC_POSE", "input_max": 1, "input_min": -1,
+ "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
+ "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5], "kp": 150, "damping": 1,
+ "impedance_mode": "fixed", "kp_limits": [0, 300], "damping_limits": [0, 10],
+ "position_limits": null, "orientation_limits": null, "uncouple_pos_ori": true,
+ "control_delta": true, "interpolation": null, "ramp_ratio": 0.2}"""
+
+
+def write_robomimic_lift(path, n_demos=12, images=False):
+    """A small file in robomimic's documented layout, written with h5py directly."""
+    rng = np.random.default_rng(0)
+    env_args = {"env_name": "Lift", "type": 1, "env_version": "1.4.1", "env_kwargs": {
+        "has_renderer": False, "has_offscreen_renderer": False, "ignore_done": True,
+        "use_object_obs": True, "use_camera_obs": False, "control_freq": 20,
+        "controller_configs": json.loads(OLD_CONTROLLER_JSON), "robots": ["Panda"],
+        "camera_depths": False, "camera_heights": 84, "camera_widths": 84,
+        "reward_shaping": False}}
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs["env_args"] = json.dumps(env_args)
+        total = 0
+        for i in range(n_demos):
+            n = 20 + i
+            g = data.create_group(f"demo_{i}")
+            g.attrs["num_samples"] = n
+            g.attrs["model_file"] = "<mujoco model='base'></mujoco>"
+            g.create_dataset("actions", data=rng.uniform(-1, 1, (n, 7)))
+            g.create_dataset("rewards", data=np.r_[np.zeros(n - 1), 1.0])
+            g.create_dataset("dones", data=np.r_[np.zeros(n - 1), 1].astype(np.int64))
+            g.create_dataset("states", data=rng.normal(size=(n, 32)))
+            obs = g.create_group("obs")
+            obs.create_dataset("robot0_eef_pos", data=np.full((n, 3), float(i)))
+            obs.create_dataset("robot0_eef_quat", data=rng.normal(size=(n, 4)))
+            obs.create_dataset("robot0_gripper_qpos", data=rng.normal(size=(n, 2)))
+            obs.create_dataset("object", data=rng.normal(size=(n, 10)))
+            obs.create_dataset("robot0_joint_pos", data=rng.normal(size=(n, 7)))
+            if images:
+                obs.create_dataset("agentview_image",
+                                   data=rng.integers(0, 255, (n, 84, 84, 3), dtype=np.uint8))
+            total += n
+        data.attrs["total"] = total
+        names = [f"demo_{i}" for i in range(n_demos)]
+        f.create_dataset("mask/train", data=np.array(names[:-2], dtype="S"))
+        f.create_dataset("mask/valid", data=np.array(names[-2:], dtype="S"))
+    return path
 
 
 # -- CI: a test that skips because a package is missing is a failure -------------------

@@ -7,7 +7,7 @@ from gymnasium import spaces
 import imle_gym  # noqa: F401
 from imle_agents import IMLEAgent
 from imle_agents.common.normalizer import MinMaxNormalizer
-from imle_gym.demos import DemoDataset, Episode
+from tests.conftest import toy_modes
 
 TINY = {"down_dims": (16, 32), "n_groups": 4, "batch_size": 16, "n_samples": 4,
         "warmup_steps": 2}
@@ -20,18 +20,7 @@ def pusht_agent(pusht_demos):
     return agent.learn(pusht_demos.subset(10, seed=0), n_steps=20)
 
 
-def toy_modes(n=20, minority=4, seed=0):
-    """1-D conditional toy: a = 1 + 0.3 o (80% of demos) or a = -1 + 0.3 o (20%)."""
-    rng = np.random.default_rng(seed)
-    o = rng.uniform(-1, 1, n)
-    mode = np.arange(n) < n - minority
-    a = np.where(mode, 1 + 0.3 * o, -1 + 0.3 * o)
-    episodes = [Episode(actions=np.array([[a[i]]], np.float32),
-                        obs={"x": np.array([[o[i]]], np.float32)}, name=f"demo_{i}")
-                for i in range(n)]
-    return DemoDataset(episodes)
-
-
+@pytest.mark.slow
 @pytest.mark.parametrize("reuse, steps", [(1, 600), (4, 1200)])
 def test_learns_every_mode_from_20_samples_including_a_20_percent_one(reuse, steps):
     """Also with each selected latent reused for 4 visits (here 4 steps: the batch is

@@ -18,8 +18,7 @@ from imle_agents.finetune import (
     SteeredAgent,
 )
 from imle_gym.errors import InvalidInput
-
-from .test_agent import toy_modes
+from tests.conftest import toy_modes
 
 CKPT = Path(__file__).resolve().parent.parent / "data/pusht_imle_format1.zip"
 
@@ -91,6 +90,7 @@ def mean_reward(predict, n=200, seed=0) -> float:
     return total / n
 
 
+@pytest.mark.slow
 def test_sac_over_the_latent_finds_the_rare_mode_that_bc_visits_one_time_in_five(toy_agent):
     from stable_baselines3 import SAC
 
@@ -106,6 +106,7 @@ def test_sac_over_the_latent_finds_the_rare_mode_that_bc_visits_one_time_in_five
     assert mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0]) >= 0.9
 
 
+@pytest.mark.slow
 def test_dqn_over_a_codebook_of_prior_latents_finds_the_rare_mode(toy_agent):
     from stable_baselines3 import DQN
 
@@ -127,6 +128,7 @@ def test_dqn_over_a_codebook_of_prior_latents_finds_the_rare_mode(toy_agent):
     assert best > 0.8 and reached >= best - 0.05
 
 
+@pytest.mark.slow
 def test_dqn_picking_one_latent_per_episode_finds_the_rare_mode(toy_agent):
     from stable_baselines3 import DQN
 

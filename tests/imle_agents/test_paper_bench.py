@@ -17,6 +17,7 @@ def bench(monkeypatch, *argv):
     paper.main()
 
 
+@pytest.mark.slow
 def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, monkeypatch):
     out = tmp_path / "out"
     args = ["--tasks", "pusht", "--regimes", "20", "--methods", "imle", "--minutes", "0.2",
@@ -43,6 +44,7 @@ def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, mo
         bench(monkeypatch, *args[:9], "5", *args[10:], "--resume")
 
 
+@pytest.mark.slow
 def test_a_cut_run_resumes_from_its_last_evaluation(tmp_path, monkeypatch):
     out = tmp_path / "out"
     args = ["--tasks", "pusht", "--regimes", "20", "--methods", "flow", "--steps", "6",

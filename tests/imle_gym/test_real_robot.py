@@ -23,6 +23,7 @@ from imle_gym.real import (
     UnsafeAction,
     protocol,
 )
+from tests.conftest import wait_until
 
 TOKEN = "test-token-0123"
 
@@ -393,12 +394,10 @@ def test_client_killed_mid_episode_trips_the_watchdog(serve):
     assert client.stdout.readline().strip() == "stepping"
     client.send_signal(signal.SIGKILL)
     client.wait()
-    killed = time.monotonic()
-    while server.stats.watchdog_trips == 0 and time.monotonic() - killed < 30:
-        time.sleep(0.02)
+    assert wait_until(lambda: server.stats.watchdog_trips > 0)
     assert server.stats.watchdog_trips == 1  # its latency is measured by the robot-link bench
     assert server.driver.held
-    time.sleep(1.1)  # the lease runs out: a new client may take control
+    assert wait_until(lambda: server.controller is None)  # the lease ran out: free again
     env = connect(server)
     env.reset(seed=0)
     env.close()
@@ -472,8 +471,8 @@ def test_watchdog_holds_a_lockstep_robot_too(serve):
     env.reset(seed=0)
     env.step(env.action_space.sample())
     assert not env.status()["held"]
-    time.sleep(0.45)
+    assert wait_until(lambda: server.stats.watchdog_trips > 0)
     status = env.status()
-    assert status["held"] and status["watchdog_trips"] == 1
+    assert status["held"] and status["watchdog_trips"] == 1  # held once, not again
     env.step(env.action_space.sample())  # a new command moves again
     env.close()

@@ -16,8 +16,7 @@ from imle_gym.demos import make_from_demo_file  # noqa: E402
 from imle_gym.demos.replay import replay  # noqa: E402
 from imle_gym.envs.robomimic import TASKS  # noqa: E402
 from imle_gym.experts.collect import run_episode  # noqa: E402
-
-from .test_robomimic_files import write_robomimic_lift  # noqa: E402
+from tests.conftest import write_robomimic_lift  # noqa: E402
 
 
 @pytest.mark.parametrize("env_id", sorted(TASKS))
