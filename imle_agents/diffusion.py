@@ -14,21 +14,20 @@ import torch
 
 from imle_agents.common import distributed
 from imle_agents.common.base import BaseAgent
-from imle_agents.common.config import AgentConfig
+from imle_agents.common.config import TimeConditionedConfig
 from imle_agents.common.policy import ChunkSampler
 from imle_agents.common.registry import register_agent
 from imle_gym.errors import InvalidInput
 
 
 @dataclass
-class DiffusionConfig(AgentConfig):
-    """:class:`AgentConfig` plus the denoising settings."""
+class DiffusionConfig(TimeConditionedConfig):
+    """:class:`TimeConditionedConfig` plus the denoising settings."""
 
     n_train_steps: int = 100  # DDPM timesteps
     n_inference_steps: int = 100  # denoising steps at inference (DDIM may use fewer)
     sampler: str = "ddpm"  # "ddpm" (stochastic) or "ddim" (deterministic, eta = 0)
     clip_sample: bool = True  # clip the predicted clean chunk to [-1, 1] at each step
-    timestep_embed_dim: int = 128
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -8,7 +8,7 @@ import torch
 
 from imle_agents.common import distributed
 from imle_agents.common.base import BaseAgent
-from imle_agents.common.config import AgentConfig
+from imle_agents.common.config import TimeConditionedConfig
 from imle_agents.common.policy import ChunkSampler
 from imle_agents.common.registry import register_agent
 from imle_gym.errors import InvalidInput
@@ -17,11 +17,10 @@ TIME_SCALE = 100.0  # t in [0, 1] is embedded as t * 100, like a diffusion step 
 
 
 @dataclass
-class FlowMatchingConfig(AgentConfig):
-    """:class:`AgentConfig` plus the integration settings."""
+class FlowMatchingConfig(TimeConditionedConfig):
+    """:class:`TimeConditionedConfig` plus the integration settings."""
 
     n_inference_steps: int = 1  # Euler steps from noise to a chunk (the paper's baseline: 1)
-    timestep_embed_dim: int = 128
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -162,11 +162,6 @@ class BaseAgent:
 
     # -- properties --------------------------------------------------------------------
     @property
-    def policy_kind(self) -> str:
-        """``"vector"``, ``"image"`` or ``"dict"``: what the policy alias takes."""
-        return self.policy_aliases[self.policy_alias]
-
-    @property
     def chunk_shape(self) -> tuple[int, int]:
         return self.policy.chunk_shape
 

@@ -79,6 +79,14 @@ class AgentConfig:
         return dataclasses.asdict(self)
 
 
+@dataclass
+class TimeConditionedConfig(AgentConfig):
+    """:class:`AgentConfig` for the methods whose generator also sees a time (Flow
+    Matching's integration time, Diffusion's denoising step): its embedding width."""
+
+    timestep_embed_dim: int = 128
+
+
 def _check_kind(key: str, default: Any, value: Any) -> None:
     """Refuse a value of another kind than the key's default (a list key given a string,
     a number given text), naming the form it takes: ``down_dims=[64,128,256]``."""

@@ -12,7 +12,6 @@ def register_agent(name: str):
 
     def register(cls: type) -> type:
         AGENT_CLASSES[name] = cls
-        cls.registry_name = name
         return cls
 
     return register
