@@ -154,13 +154,20 @@ def cmd_eval(args: argparse.Namespace) -> None:
                              f"observations {args.env}'s do not match: evaluate it in "
                              f"{agent.env_id} (drop --env)")
     result = evaluate(agent, args.env, args.episodes, seed=args.seed, n_envs=args.n_envs,
+                      deterministic=args.deterministic,
                       record_episodes=4 if args.video else 0, async_envs=args.async_envs)
     print_table({Path(args.checkpoint).name: result})
+    how = "deterministic" if args.deterministic else "stochastic"
+    print(f"({how} actions, seeds {args.seed}..{args.seed + args.episodes - 1}; "
+          f"{'drop' if args.deterministic else 'pass'} --deterministic for "
+          f"{'stochastic' if args.deterministic else 'deterministic'} ones, as imle "
+          "finetune scores by default)")
     if args.video:
         write_video(Path(args.video), result.frames)
         print(f"video: {args.video}")
     if args.json:
-        Path(args.json).write_text(json.dumps(result.as_dict(), indent=2))
+        Path(args.json).write_text(json.dumps({**result.as_dict(),
+                                                "deterministic": args.deterministic}, indent=2))
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> None:
@@ -269,6 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--async-envs", action="store_true",
                    help="step the envs in worker processes (pixel observations: faster)")
     p.add_argument("--consistency", choices=["on", "off"], default=None)
+    p.add_argument("--deterministic", action="store_true",
+                   help="act deterministically (IMLE: latents seeded per env, so the same "
+                   "observations give the same actions; a fine-tuned agent: "
+                   "its RL policy's mean action); default: sampled, as the policy is meant")
     p.add_argument("--video", default=None, help="mp4 of the first four episodes")
     p.add_argument("--json", default=None, help="write the result as JSON here")
     p.set_defaults(func=cmd_eval)

@@ -33,6 +33,7 @@ from imle_agents import DiffusionAgent, IMLEAgent
 from imle_agents.bench.common import machine, markdown_table, write_results
 from imle_agents.common.presets import cpu_has_native_bf16
 from imle_agents.evaluation import evaluate
+from imle_agents.finetune.progress import chosen
 from imle_agents.finetune.train import finetune
 from imle_gym import demos as demo_store
 from imle_gym.demos.shipped import shipped_demos
@@ -81,7 +82,7 @@ def rl(out: Path, method: str, seed: int, env_steps: int, eval_freq: int,
     log = finetune(out / checkpoint, folder, method=method, algo=algo, env_steps=env_steps,
                    eval_freq=eval_freq, seed=seed, resume=(folder / "curve.json").exists())
     minutes = (time.perf_counter() - start) / 60
-    best = max(log["points"], key=lambda p: p["score"])
+    best = chosen(log)  # chosen on the validation seeds, its test score reported
     data = {"method": method, "algo": algo, "seed": seed, "env_steps": env_steps,
             "minutes": minutes,
             "env_steps_per_s": env_steps / max(1e-9, minutes * 60), "bc": log["bc_score"],

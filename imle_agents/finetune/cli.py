@@ -53,6 +53,7 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> None:
     from imle_agents.finetune.latent import metric_of
+    from imle_agents.finetune.progress import chosen
     from imle_agents.finetune.steered import CODEBOOK_METHODS
     from imle_agents.finetune.train import finetune
 
@@ -67,10 +68,12 @@ def run(args: argparse.Namespace) -> None:
                    eval_deterministic=not args.eval_stochastic,
                    resume=args.resume)
     metric = metric_of(log)
-    best = max(log["points"], key=lambda p: p[metric])
-    print(f"behaviour cloning {metric} {log[f'bc_{metric}']:.3f}; best {best[metric]:.3f} "
-          f"after {best['env_steps']:,} env steps (success {best['success_rate']:.0%}); "
-          f"{args.out}/best.zip, curve.png")
+    best = chosen(log)
+    how = "deterministic" if log.get("eval_deterministic", True) else "stochastic"
+    print(f"behaviour cloning {metric} {log[f'bc_{metric}']:.3f} on the test seeds; best.zip "
+          f"(chosen on the validation seeds 200000+) after {best['env_steps']:,} env steps: "
+          f"{metric} {best[metric]:.3f} on the test seeds 100000+ (success "
+          f"{best['success_rate']:.0%}; {how} actions); {args.out}/best.zip, curve.png")
     if best[metric] <= log[f"bc_{metric}"]:  # best.zip: the best of the RL evaluations only
         print(f"no evaluation beat behaviour cloning: {args.checkpoint} stays the better "
               "policy (see docs/finetune.md for what limits the gain)")

@@ -1,5 +1,10 @@
-"""The SB3 callback of a fine-tuning run: env-step progress bar, evaluation on the test
-seeds every ``eval_freq`` env steps, the best and last checkpoints, and the curve."""
+"""The SB3 callback of a fine-tuning run: env-step progress bar, evaluation every
+``eval_freq`` env steps, the best and last checkpoints, and the curve.
+
+Every evaluation scores the policy twice: on validation seeds (200000 on), which choose
+``best.zip``, and on the test seeds (100000 on), which report it. The chosen
+checkpoint's test figure is then an honest estimate; picking the best of many test
+evaluations would report the luckiest of them."""
 
 from __future__ import annotations
 
@@ -12,6 +17,18 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
 from imle_agents.finetune.latent import POINT_KEYS, metric_of
+
+TEST_SEED, VALID_SEED = 100000, 200000
+
+
+def chosen(log: dict) -> dict | None:
+    """The evaluation ``best.zip`` holds: the best on the validation seeds (runs from
+    before validation was recorded: the best test figure)."""
+    metric, points = metric_of(log), log["points"]
+    if not points:
+        return None
+    key = f"valid_{metric}" if all(f"valid_{metric}" in p for p in points) else metric
+    return max(points, key=lambda p: p[key])
 
 
 class EvalEveryEnvSteps(BaseCallback):
@@ -55,16 +72,19 @@ class EvalEveryEnvSteps(BaseCallback):
         from imle_agents.evaluation import evaluate
 
         steered = self.steered()
-        result = evaluate(steered, n_episodes=self.eval_episodes, deterministic=self.deterministic,
-                          progress_bar=False)
         points, metric = self.log["points"], metric_of(self.log)
-        best = max((p[metric] for p in points), default=-np.inf)
-        point = {key: value for key, value in result.as_dict().items() if key in POINT_KEYS}
-        points.append({"env_steps": self.env_steps, **point})
+        best = max((p.get(f"valid_{metric}", -np.inf) for p in points), default=-np.inf)
+        point = {"env_steps": self.env_steps}
+        for prefix, seed in (("", TEST_SEED), ("valid_", VALID_SEED)):
+            result = evaluate(steered, n_episodes=self.eval_episodes, seed=seed,
+                              deterministic=self.deterministic, progress_bar=False)
+            point.update({prefix + key: value for key, value in result.as_dict().items()
+                          if key in POINT_KEYS})
+        points.append(point)
         self.bar.set_postfix({metric: f"{point[metric]:.3f}",
                               "bc": f"{self.log[f'bc_{metric}']:.3f}",
                               "success": f"{point['success_rate']:.0%}"})
-        if point[metric] > best:
+        if point[f"valid_{metric}"] > best:  # chosen on validation, reported on test
             steered.save(self.out / "best.zip")
         save_training_state(self.model, self.out)  # before the curve: resume reads both
         self.write()

@@ -147,7 +147,12 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
     from imle_agents.common.checkpoint import read_meta
     from imle_agents.common.registry import agent_class_named
     from imle_agents.evaluation import evaluate
-    from imle_agents.finetune.progress import EvalEveryEnvSteps, save_training_state
+    from imle_agents.finetune.progress import (
+        TEST_SEED,
+        VALID_SEED,
+        EvalEveryEnvSteps,
+        save_training_state,
+    )
 
     algorithms = sb3_algorithms()
     if algo not in algorithms:
@@ -180,6 +185,13 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
     time_limit = getattr(vec_env.get_attr("spec", [0])[0], "max_episode_steps", None)
     per_step = {"residual": 1, "episode": time_limit or 1}.get(method,
                                                              agent.config.action_horizon)
+    warm_env_steps = warm_start_steps * per_step if algo in ("sac", "td3", "dqn") else 0
+    if not resume and env_steps <= warm_env_steps:
+        vec_env.close()
+        raise InvalidInput(f"--env-steps {env_steps:,} would all go to the warm start "
+                           f"({warm_start_steps:,} wrapper steps, up to {warm_env_steps:,} env "
+                           "steps of the base policy): pass a larger --env-steps or a "
+                           "smaller --warm-start")
     cls = algorithms[algo]
     gamma = gamma if gamma is not None else (0.99 if method == "residual" else 0.97)
     log = json.loads((out / "curve.json").read_text()) if resume and \
@@ -222,8 +234,10 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
         log["metric"] = "score" if log["points"] else \
             tracked_metric(vec_env.get_attr("metadata", [0])[0])
     if log["bc_score"] is None:
-        bc = evaluate(agent, n_episodes=eval_episodes, progress_bar=False).as_dict()
-        log.update({f"bc_{key}": bc[key] for key in POINT_KEYS})
+        for prefix, seed in (("bc_", TEST_SEED), ("bc_valid_", VALID_SEED)):
+            bc = evaluate(agent, n_episodes=eval_episodes, seed=seed, progress_bar=False)
+            log.update({prefix + key: value for key, value in bc.as_dict().items()
+                        if key in POINT_KEYS})
     log["eval_deterministic"] = eval_deterministic
     callback = EvalEveryEnvSteps(agent, method, out, log, eval_freq, eval_episodes,
                                  done_steps, env_steps, kwargs, progress_bar,

@@ -39,6 +39,11 @@ def test_collect_train_eval_replay(tmp_path, capsys):
           "--json", str(tmp_path / "eval.json"), "--video", str(tmp_path / "eval.mp4")])
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["n_episodes"] == 2 and 0 <= result["score"] <= 1
+    assert result["deterministic"] is False and "(stochastic actions" in capsys.readouterr().out
+    main(["eval", str(out / "agent.zip"), "--episodes", "2", "--deterministic",
+          "--json", str(tmp_path / "det.json")])
+    assert "(deterministic actions" in capsys.readouterr().out
+    assert json.loads((tmp_path / "det.json").read_text())["deterministic"] is True
     assert (tmp_path / "eval.mp4").stat().st_size > 1000
     with pytest.raises(SystemExit, match="exists"):
         main(["train", "--demos", str(demos), "--steps", "1", "--out", str(out)])

@@ -341,6 +341,8 @@ def test_bad_input_is_refused_clearly():
         finetune(CKPT, "unused", method="codebook", algo="sac")
     with pytest.raises(InvalidInput, match="needs one of --algo dqn/ppo"):
         finetune(CKPT, "unused", method="episode", algo="td3")
+    with pytest.raises(InvalidInput, match="would all go to the warm start"):
+        finetune(CKPT, "unused", env_steps=1000, warm_start_steps=2000)
     fresh = IMLEAgent("MlpPolicy", imle_gym.make("imle/PushT-v0"))
     with pytest.raises(InvalidInput, match="untrained"):
         LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), fresh)
@@ -360,9 +362,13 @@ def test_finetune_command_runs_evaluates_and_resumes(tmp_path, capsys):
         assert (tmp_path / "ft" / name).exists()
     log = json.loads((tmp_path / "ft/curve.json").read_text())
     assert log["metric"] == "score"  # Push-T: the score is what its reward pays for
-    best = max(p["score"] for p in log["points"])  # best.zip: the best RL evaluation only
+    from imle_agents.finetune.progress import chosen
+
+    best = chosen(log)["score"]  # best.zip: chosen on the validation seeds, shown on test
     assert ("no evaluation beat behaviour cloning" in out) == (best <= log["bc_score"])
-    assert {"success_rate", "mean_return"} <= set(log["points"][0]) and "bc_mean_return" in log
+    assert "chosen on the validation seeds 200000+" in out and "deterministic actions" in out
+    assert {"success_rate", "mean_return", "valid_score", "valid_success_rate"} <= set(
+        log["points"][0]) and {"bc_mean_return", "bc_valid_score"} <= set(log)
     main([*args[:5], "800", *args[6:], "--resume"])
     steps = [p["env_steps"] for p in json.loads((tmp_path / "ft/curve.json").read_text())
              ["points"]]
@@ -460,3 +466,15 @@ def test_the_headroom_bench_counts_every_goal_where_the_env_pays_each_event_once
     assert rollout(events, 0, lambda t: 0) == 2.0  # the return: two goals
     level = CodebookSteeringEnv(EndsAtThirdStep(), agent, n_latents=4)
     assert rollout(level, 0, lambda t: None) == 1.0  # the score: the maximum reward
+
+
+def test_best_zip_is_chosen_on_the_validation_seeds_not_the_test_seeds():
+    from imle_agents.finetune.progress import chosen
+
+    log = {"metric": "score", "points": [
+        {"env_steps": 100, "score": 0.9, "valid_score": 0.2},   # lucky on the test seeds
+        {"env_steps": 200, "score": 0.6, "valid_score": 0.7}]}
+    assert chosen(log)["env_steps"] == 200  # reported at its test score, 0.6, not 0.9
+    old = {"metric": "score", "points": [{"env_steps": 100, "score": 0.3},
+                                         {"env_steps": 200, "score": 0.5}]}
+    assert chosen(old)["env_steps"] == 200  # a run from before validation: its best test
