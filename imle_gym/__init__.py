@@ -47,13 +47,16 @@ def make(env_id: str, **kwargs) -> gym.Env:
         raise gym.error.UnregisteredEnv(
             f"unknown env id {env_id!r}; imle_gym provides: {known}"
         )
+    from imle_gym.errors import MissingExtra
+
     try:
         return gym.make(env_id, **kwargs)
+    except MissingExtra:
+        raise
     except ImportError as err:
         extra = ENVS.get(env_id, ("", 0, "all", {}))[2]
-        raise ImportError(
-            f"{env_id} needs extra packages: pip install 'imle-policy[{extra}]' ({err})"
-        ) from err
+        raise MissingExtra(f"{env_id} needs the package {err.name or err}: pip install -e "
+                           f"'.[{extra}]' -c constraints.txt") from err
 
 
 _register_all()

@@ -23,6 +23,11 @@ class MissingKey(InputError, KeyError):
     """A name the user asked for (a demo key, a mask, an expert) does not exist."""
 
 
+class MissingExtra(InputError, ImportError):
+    """An optional package the user asked for something that needs (an extra, or a venv
+    of its own); the message says how to install it, once."""
+
+
 class InvalidConfig(InputError, TypeError):
     """A configuration key or type the component does not take."""
 

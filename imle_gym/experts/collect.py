@@ -96,6 +96,10 @@ def collect(
     see :func:`run_episode`).
     """
     check_action_noise(action_noise)
+    if n_episodes < 1:
+        raise InvalidInput(f"n_episodes must be at least 1, got {n_episodes}")
+    make_expert(env_id)  # no expert, or a missing package: one error here, not per worker
+    imle_gym.make(env_id, **(env_kwargs or {})).close()
     workers = workers or min(mp.cpu_count(), 8)
     seeds = ((env_id, s, env_kwargs, action_noise) for s in count(seed))
     bar = tqdm(total=n_episodes, desc=f"collect {env_id}", unit="ep", disable=not progress_bar)

@@ -125,8 +125,10 @@ class SimDriver(RobotDriver):
 def load_driver(spec: str, **kwargs: Any) -> RobotDriver:
     """``sim:ENV_ID`` (a SimDriver) or ``package.module:ClassName`` (yours)."""
     kind, _, rest = spec.partition(":")
+    from imle_gym.errors import InvalidInput
+
     if not rest:
-        raise ValueError(f"driver {spec!r}: use sim:imle/PushT-v0 or package.module:ClassName")
+        raise InvalidInput(f"driver {spec!r}: use sim:imle/PushT-v0 or package.module:ClassName")
     if kind == "sim":
         return SimDriver(rest, **kwargs)
     import importlib
@@ -134,7 +136,8 @@ def load_driver(spec: str, **kwargs: Any) -> RobotDriver:
     try:
         cls = getattr(importlib.import_module(kind), rest)
     except (ImportError, AttributeError) as err:
-        raise ValueError(f"cannot load driver {spec!r}: {err}") from err
+        raise InvalidInput(f"cannot load driver {spec!r}: {err} (is the module importable "
+                           "from here, on PYTHONPATH or installed?)") from err
     driver = cls(**kwargs)
     if not isinstance(driver, RobotDriver):
         raise TypeError(f"{spec} is not a RobotDriver subclass")

@@ -1,3 +1,4 @@
+import importlib.util
 import json
 import re
 from pathlib import Path
@@ -208,3 +209,20 @@ def test_bad_numbers_get_one_line_naming_the_fix(argv, named, capsys, tmp_path, 
     message = str(stop.value.code) + capsys.readouterr().err
     assert re.search(named, message), message
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.skipif(importlib.util.find_spec("robosuite") is not None,
+                    reason="robosuite is installed here: the robomimic venv collects for real")
+@pytest.mark.parametrize("argv", [
+    ["collect", "--env", "imle/Lift-v0", "-n", "1", "-o", "never.hdf5", "--workers", "2"],
+    ["serve", "--driver", "my_robot.driver:MyArm", "--token", "a-long-enough-token"],
+    ["collect", "--env", "imle/PushT-v1", "-n", "1", "-o", "never.hdf5"],
+])
+def test_a_missing_package_module_or_env_is_one_line(argv, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert "collect imle" not in err  # no progress bar before the error
+    assert not list(tmp_path.iterdir())

@@ -31,9 +31,11 @@ def import_robosuite():
     try:
         import robosuite
     except ImportError as err:
-        raise ImportError("the robomimic tasks need robosuite: pip install "
-                          "'imle-policy[robomimic]' (it pins numpy<2: use its own venv, "
-                          "see docs/envs/robomimic.md)") from err
+        from imle_gym.errors import MissingExtra
+
+        raise MissingExtra("the robomimic tasks need robosuite, which pins numpy<2: install "
+                           "it in a venv of its own (README.md: python3 -m venv "
+                           ".venv-robomimic ... '.[robomimic,dev]') and run this there") from err
     finally:
         logger.removeFilter(quiet)
     logger.setLevel(logging.WARNING)  # robosuite's INFO lines (controller file loaded ...)
