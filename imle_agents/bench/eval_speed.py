@@ -60,7 +60,8 @@ def main() -> None:
         steps = args.episodes * args.steps
         rows.append([name, f"{steps / seconds['sync']:,.0f}", f"{steps / seconds['async']:,.0f}",
                      f"{seconds['sync'] / seconds['async']:.2f}x"])
-        print(rows[-1], flush=True)
+        print(f"{name}: {rows[-1][1]} env steps/s in process, {rows[-1][2]} in worker "
+              f"processes ({rows[-1][3]})", flush=True)
     table = markdown_table(["env, observations", "sync env steps/s", "async env steps/s",
                             "async speed-up"], rows)
     table += (f"\n\n{args.episodes} episodes of {args.steps} steps, {args.n_envs} envs, "

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 import imle_gym
 from imle_agents.bench.common import markdown_table, write_measured
@@ -89,9 +90,11 @@ def headroom(checkpoint: str, episodes: int = 10, n_latents: int = 32,
     uniform = [rollout(env, s, lambda t: int(rng.integers(n_latents)), spreads, by_return)
                for s in seeds]
     zero = [rollout(env, s, lambda t: None, by_return=by_return) for s in seeds]
-    fixed = np.array([[rollout(env, s, lambda t, k=k: k, by_return=by_return)
-                       for k in range(n_latents)]
-                      for s in seeds])  # (episodes, n_latents)
+    # Every codebook latent held for a whole episode: the long part, so it shows progress.
+    held = tqdm([(s, k) for s in seeds for k in range(n_latents)], unit="episode",
+                desc=f"{Path(checkpoint).name}: each of {n_latents} latents held")
+    fixed = np.array([rollout(env, s, lambda t, k=k: k, by_return=by_return)
+                      for s, k in held]).reshape(len(seeds), n_latents)  # (episodes, latents)
     spread = np.mean(spreads, axis=0)
     half = half_range(agent.action_space.low, agent.action_space.high)
     return {"checkpoint": checkpoint, "env_id": agent.env_id, "episodes": episodes,

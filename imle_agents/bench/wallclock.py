@@ -169,6 +169,7 @@ def summarise(folder: Path, task: str, methods: list[str],
     ax.set_title(f"{task}: {figure} after a training time budget")
     finish_plot(fig, ax, folder.parent / f"{folder.name}.png", "training minutes",
                 figure, (0, 1), 8, 120)
+    print(f"\nwritten: {folder.parent / folder.name}.md, .png; one JSON per run in {folder}")
 
 
 def main() -> None:
