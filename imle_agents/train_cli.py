@@ -114,6 +114,7 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
     from imle_agents.common.observations import default_policy
     from imle_agents.common.presets import cpu_preset
     from imle_gym import demos as demo_store
+    from imle_gym.errors import InvalidInput
 
     cls = agent_class(args.agent)
     check_budget(args)
@@ -123,7 +124,9 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
                          f"--env to train in the file's own env, or pass a file of {args.env}")
     env_id = args.env or ds.env_id
     if env_id is None:
-        raise SystemExit("the demo file names no env: pass --env")
+        raise InvalidInput(f"{args.demos} names no env (data from elsewhere, such as a "
+                           "LeRobot import, may not): pass --env ID, the env its demos "
+                           "were recorded in")
     env_kwargs = ds.env_kwargs
     if args.obs_type and args.obs_type != env_kwargs.get("obs_type"):
         ds, env_kwargs = pixel_demos(ds, args.demos, args.obs_type)

@@ -118,7 +118,8 @@ def match_demo_keys(obs_spaces: dict[str, spaces.Space], action_space: spaces.Bo
             if len(candidates) != 1:
                 raise InvalidInput(
                     f"cannot tell which demo key holds the {space.shape} observation: "
-                    f"candidates {candidates} among {demos.obs_keys}; pass obs_key=...")
+                    f"candidates {candidates} among {demos.obs_keys}; pass obs_key=KEY "
+                    "(imle train: --config obs_key=KEY)")
             keys[key] = candidates[0]
         else:
             keys[key] = key

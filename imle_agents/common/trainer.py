@@ -85,7 +85,8 @@ class Trainer:
         budgets = [b for b in (n_steps, None if n_epochs is None else
                                n_epochs * math.ceil(len(windows) / batch)) if b is not None]
         if not budgets and max_minutes is None:
-            raise InvalidInput("give a budget: n_steps, n_epochs or max_minutes")
+            raise InvalidInput("give a budget: n_steps, n_epochs or max_minutes (imle train: "
+                               "--steps, --epochs or --minutes)")
         step_budget = min(budgets) if budgets else None
         clock = None if max_minutes is None else StepBudgetClock(max_minutes, step_budget)
         planned = step_budget if clock is None else clock.planned
