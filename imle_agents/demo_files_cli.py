@@ -96,12 +96,12 @@ def cmd_import(args: argparse.Namespace, env_kwargs: dict) -> None:
 
 def cmd_export(args: argparse.Namespace) -> None:
     if args.format == "robomimic":
-        from imle_gym.demos.robomimic_layout import convert
+        from imle_gym.demos.convert import convert
 
         path = convert(args.file, args.out, overwrite=args.overwrite,
                        model_files=not args.no_replay)
     else:
-        from imle_gym.demos.lerobot_format import export_lerobot
+        from imle_gym.demos.lerobot_writer import export_lerobot
 
         path = export_lerobot(args.file, args.out, fps=args.fps, obs_keys=args.obs_keys,
                               task=args.task, codec=args.codec, overwrite=args.overwrite)

@@ -1,4 +1,5 @@
-"""The five robomimic tasks: robosuite name, horizon, observation keys and cameras.
+"""The five robomimic tasks: robosuite name, horizon, observation keys and cameras, and
+robomimic's own settings for all of them (20 Hz, its arm controller).
 
 Plain data with no robosuite import, so demo files can be read and checked where
 robosuite is not installed. Both the demo store (``imle_gym.demos``) and the envs
@@ -8,10 +9,26 @@ robosuite is not installed. Both the demo store (``imle_gym.demos``) and the env
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from imle_gym.errors import MissingKey
+
+#: The arm controller of robomimic's datasets, in the old (robosuite <= 1.4) format.
+ROBOMIMIC_OSC_POSE: dict[str, Any] = {
+    "type": "OSC_POSE", "input_max": 1, "input_min": -1,
+    "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
+    "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
+    "kp": 150, "damping": 1, "impedance_mode": "fixed", "kp_limits": [0, 300],
+    "damping_limits": [0, 10], "position_limits": None, "orientation_limits": None,
+    "uncouple_pos_ori": True, "control_delta": True, "interpolation": None, "ramp_ratio": 0.2,
+}
+#: robosuite 1.4 two-arm configuration names -> 1.5 names.
+ENV_CONFIGURATIONS = {"single-arm-opposed": "opposed", "single-arm-parallel": "parallel",
+                      "bimanual": "default"}
+#: robomimic's settings for every task: 20 Hz, sparse reward, its OSC_POSE controller.
+ROBOMIMIC_DEFAULTS: dict[str, Any] = {"control_freq": 20, "reward_shaping": False}
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from imle_gym.demos import rendering, store
+from imle_gym.demos.env_meta import ROBOSUITE_TYPE, env_from_meta, gym_env_of
 from imle_gym.demos.episode import Episode
 from imle_gym.errors import InvalidInput
 
@@ -58,7 +59,7 @@ class DemoDataset(Sequence):
     def is_robosuite(self) -> bool:
         """A robosuite-type file (robomimic's own datasets): ``env_name`` is robosuite's
         task name and ``env_kwargs`` are robosuite arguments."""
-        return self.env_meta.get("type") == store.ROBOSUITE_TYPE
+        return self.env_meta.get("type") == ROBOSUITE_TYPE
 
     @property
     def env_id(self) -> str | None:
@@ -174,34 +175,6 @@ class DemoDataset(Sequence):
         }
 
 
-def gym_env_of(env_meta: dict[str, Any]) -> tuple[str | None, dict[str, Any]]:
-    """(env id, make kwargs) for a file's ``env_args``. Our robomimic-task files name our
-    env beside robomimic's (``imle_env_args``), which wins. A robosuite-type file of
-    robomimic's own names robosuite's task, mapped to our id, and its robosuite arguments
-    travel whole as ``robosuite_kwargs``."""
-    if env_meta.get("imle"):
-        return env_meta["imle"].get("env_name"), dict(env_meta["imle"]["env_kwargs"])
-    name = env_meta.get("env_name")
-    kwargs = dict(env_meta.get("env_kwargs") or {})
-    if env_meta.get("type") == store.ROBOSUITE_TYPE and name:
-        from imle_gym.robomimic_tasks import task_for
-
-        return task_for(name).env_id, {"robosuite_kwargs": kwargs}
-    return name, kwargs
-
-
-def env_from_meta(env_meta: dict[str, Any], **overrides):
-    """The env a file's ``env_args`` describe, with keyword overrides (``obs_type``,
-    ``render_mode``...): ours, or robomimic's own files (robosuite type, any robosuite
-    version's controller format)."""
-    import imle_gym
-
-    env_id, kwargs = gym_env_of(env_meta)
-    if not env_id:
-        raise InvalidInput("this demo file names no env in data.attrs['env_args']")
-    return imle_gym.make(env_id, **{**kwargs, **overrides})
-
-
 def make_from_demo_file(path: str | os.PathLike, **overrides):
     """Rebuild the env that recorded the demo file at ``path`` (see :func:`env_from_meta`)."""
     return env_from_meta(store.read_meta(path), **overrides)
@@ -227,11 +200,11 @@ def load(path: str | os.PathLike, filter_key: str | None = None,
     """
     read_keys = obs_keys
     env_meta = store.read_meta(path)
-    if env_meta.get("type") == store.ROBOSUITE_TYPE and obs_keys is not None and \
+    if env_meta.get("type") == ROBOSUITE_TYPE and obs_keys is not None and \
             "state" in obs_keys:
         read_keys = _state_from_low_dim_keys(obs_keys, env_meta["env_name"])
     episodes, env_meta, masks = store.read(path, filter_key, read_keys)
-    if env_meta.get("type") == store.ROBOSUITE_TYPE:
+    if env_meta.get("type") == ROBOSUITE_TYPE:
         episodes = [_with_flat_state(e, env_meta["env_name"]) for e in episodes]
     if read_keys is not obs_keys:
         episodes = [_only(e, obs_keys) for e in episodes]

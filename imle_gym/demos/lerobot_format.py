@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -252,7 +251,7 @@ def import_lerobot(root: str | os.PathLike, out: str | os.PathLike, env_id: str 
 
     ``env_id`` / ``env_kwargs`` name the env the demos belong to (for evaluation); LeRobot
     files name none of ours. The fps and robot type are kept as file attributes."""
-    from imle_gym import demos
+    from imle_gym.demos.store import save
 
     out = Path(out)
     refuse_to_overwrite(out, overwrite)
@@ -260,57 +259,4 @@ def import_lerobot(root: str | os.PathLike, out: str | os.PathLike, env_id: str 
     attrs = {"fps": float(info["fps"]), "source": f"LeRobot {info['codebase_version']}: {root}"}
     if info.get("robot_type"):
         attrs["robot_type"] = str(info["robot_type"])
-    return demos.save(out, episodes, env_id, env_kwargs or {}, overwrite=overwrite, attrs=attrs)
-
-
-# -- writing --------------------------------------------------------------------------
-def export_lerobot(demo_file: str | os.PathLike, out: str | os.PathLike,
-                   fps: float | None = None, obs_keys: list[str] | None = None,
-                   task: str | None = None, codec: str = "libsvtav1",
-                   overwrite: bool = False) -> Path:
-    """Write the demo file as a LeRobot v3.0 dataset folder ``out`` (built beside it and
-    renamed into place when complete). Images become one mp4 per camera."""
-    from imle_gym import demos
-    from imle_gym.demos.lerobot_writer import write_dataset
-
-    out = Path(out)
-    refuse_to_overwrite(out, overwrite)
-    ds = demos.load(demo_file)
-    fps = fps or _fps_of(ds)
-    keys = obs_keys or _default_export_keys(ds.episodes[0].obs)
-    partial = out.with_name(out.name + ".partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    try:
-        write_dataset(partial, ds, keys, fps, task or ds.env_id or "demo", codec)
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    partial.rename(out)
-    return out
-
-
-def _default_export_keys(obs: dict[str, np.ndarray]) -> list[str]:
-    """Images, and ``state`` (or ``agent_pos``) where there is one, else every vector."""
-    images = [k for k, v in obs.items() if v.ndim == 4]
-    vectors = [k for k, v in obs.items() if v.ndim == 2]
-    chosen = [k for k in ("state", "agent_pos") if k in vectors][:1] or sorted(vectors)
-    return sorted(images) + chosen
-
-
-def _fps_of(ds) -> float:
-    from imle_gym.demos.store import read_attrs
-
-    attrs = read_attrs(ds.path)
-    if "fps" in attrs:
-        return float(attrs["fps"])
-    try:
-        env = ds.make_env()
-    except Exception as err:  # the env may not install here; the user can say the rate
-        raise DemoFileError(f"{ds.path}: its control rate is unknown ({err}); pass fps= "
-                            "(--fps)") from err
-    try:
-        return float(env.metadata["render_fps"])
-    finally:
-        env.close()
+    return save(out, episodes, env_id, env_kwargs or {}, overwrite=overwrite, attrs=attrs)

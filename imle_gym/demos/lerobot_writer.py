@@ -1,5 +1,5 @@
-"""Writing a LeRobot v3.0 dataset folder from a loaded demo file (the layout is described
-in :mod:`imle_gym.demos.lerobot_format`).
+"""Writing a LeRobot v3.0 dataset folder from a demo file (:func:`export_lerobot`; the
+layout is described in :mod:`imle_gym.demos.lerobot_format`, which reads it).
 
 Every episode goes into one data file and, per camera, one video file (LeRobot's readers
 take any number; its writer starts a new file past 100 MB of data or 200 MB of video).
@@ -10,6 +10,8 @@ dimension, images per channel on [0, 1].
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,8 @@ from imle_gym.demos.lerobot_format import (
     lerobot_feature,
     require_pyarrow,
 )
+from imle_gym.demos.store import DemoFileError, read_attrs
+from imle_gym.errors import refuse_to_overwrite
 
 
 def feature_stats(values: np.ndarray, image: bool = False) -> dict[str, list]:
@@ -167,3 +171,53 @@ def write_dataset(root: Path, ds, keys: list[str], fps: float, task: str,
         "splits": {"train": f"0:{len(episodes)}"}, "data_path": DATA_PATH,
         "video_path": VIDEO_PATH if images else None, "features": features}
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+
+
+# -- a demo file as a LeRobot dataset -------------------------------------------------
+def export_lerobot(demo_file: str | os.PathLike, out: str | os.PathLike,
+                   fps: float | None = None, obs_keys: list[str] | None = None,
+                   task: str | None = None, codec: str = "libsvtav1",
+                   overwrite: bool = False) -> Path:
+    """Write the demo file as a LeRobot v3.0 dataset folder ``out`` (built beside it and
+    renamed into place when complete). Images become one mp4 per camera."""
+    from imle_gym.demos.dataset import load
+
+    out = Path(out)
+    refuse_to_overwrite(out, overwrite)
+    ds = load(demo_file)
+    fps = fps or _fps_of(ds)
+    keys = obs_keys or _default_export_keys(ds.episodes[0].obs)
+    partial = out.with_name(out.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        write_dataset(partial, ds, keys, fps, task or ds.env_id or "demo", codec)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    if out.exists():
+        shutil.rmtree(out)
+    partial.rename(out)
+    return out
+
+
+def _default_export_keys(obs: dict[str, np.ndarray]) -> list[str]:
+    """Images, and ``state`` (or ``agent_pos``) where there is one, else every vector."""
+    images = [k for k, v in obs.items() if v.ndim == 4]
+    vectors = [k for k, v in obs.items() if v.ndim == 2]
+    chosen = [k for k in ("state", "agent_pos") if k in vectors][:1] or sorted(vectors)
+    return sorted(images) + chosen
+
+
+def _fps_of(ds) -> float:
+    attrs = read_attrs(ds.path)
+    if "fps" in attrs:
+        return float(attrs["fps"])
+    try:
+        env = ds.make_env()
+    except Exception as err:  # the env may not install here; the user can say the rate
+        raise DemoFileError(f"{ds.path}: its control rate is unknown ({err}); pass fps= "
+                            "(--fps)") from err
+    try:
+        return float(env.metadata["render_fps"])
+    finally:
+        env.close()

@@ -247,11 +247,11 @@ def import_offline(source: str | os.PathLike, out: str | os.PathLike, fmt: str,
                    overwrite: bool = False) -> Path:
     """Convert a D4RL file or Minari dataset to a demo file (atomically). ``env_id`` /
     ``env_kwargs`` replace what the file says."""
-    from imle_gym import demos
+    from imle_gym.demos.store import save
 
     out = Path(out)
     refuse_to_overwrite(out, overwrite)
     reader = {"d4rl": read_d4rl, "minari": read_minari}[fmt]
     episodes, found_id, found_kwargs = reader(source)
-    return demos.save(out, episodes, env_id or found_id, env_kwargs or found_kwargs,
+    return save(out, episodes, env_id or found_id, env_kwargs or found_kwargs,
                       overwrite=overwrite, attrs={"source": f"{fmt}: {source}"})

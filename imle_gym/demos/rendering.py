@@ -30,6 +30,7 @@ import h5py
 import numpy as np
 from tqdm.auto import tqdm
 
+from imle_gym.demos.env_meta import env_from_meta, gym_env_of
 from imle_gym.errors import InvalidInput, refuse_to_overwrite
 
 RENDERED_ATTR = "rendered_obs"
@@ -135,7 +136,6 @@ def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos"
         cameras to render; the first is ``pixels``, the others ``pixels_<name>``.
     :returns: the path written.
     """
-    from imle_gym.demos import dataset as demo_dataset
     from imle_gym.demos import store
 
     src = Path(path)
@@ -143,7 +143,7 @@ def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos"
     if target != src:
         refuse_to_overwrite(target, overwrite)
     meta = store.read_meta(src)
-    env_id, _ = demo_dataset.gym_env_of(meta)
+    env_id, _ = gym_env_of(meta)
     if not env_id:
         raise InvalidInput(f"{src} names no env in data.attrs['env_args'], so its states "
                            "cannot be rendered")
@@ -151,7 +151,7 @@ def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos"
     if cameras:
         check_cameras_option(env_id)
         kwargs["cameras"] = list(cameras)
-    env = demo_dataset.env_from_meta(meta, **kwargs)
+    env = env_from_meta(meta, **kwargs)
     partial = target.with_name(target.name + ".partial")
     try:
         shutil.copyfile(src, partial)

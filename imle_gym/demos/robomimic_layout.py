@@ -15,25 +15,32 @@ writes its datasets:
 Our own env id and keyword arguments (``obs_type`` ...) go in the extra attribute
 ``data.attrs["imle_env_args"]``, so our loader rebuilds the same ``imle/`` env and adds the
 flat ``state`` back (:func:`imle_gym.demos.load`). Files of the earlier form (flat
-``obs/state``, ``type`` 2) still load as before; :func:`convert` rewrites one.
+``obs/state``, ``type`` 2) still load as before; :func:`imle_gym.demos.convert.convert`
+rewrites one.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from imle_gym.demos.env_meta import ROBOSUITE_TYPE
 from imle_gym.demos.episode import Episode
-from imle_gym.robomimic_tasks import TASKS, Task, split_state, task_for
+from imle_gym.robomimic_tasks import (
+    ENV_CONFIGURATIONS,
+    ROBOMIMIC_DEFAULTS,
+    ROBOMIMIC_OSC_POSE,
+    TASKS,
+    Task,
+    split_state,
+    task_for,
+)
 
 #: data.attrs key holding our env id and make() kwargs beside robomimic's env_args.
 IMLE_ENV_ATTR = "imle_env_args"
-ROBOSUITE_TYPE = 1
 
 
 def is_robomimic_task(env_id: str | None) -> bool:
@@ -43,12 +50,6 @@ def is_robomimic_task(env_id: str | None) -> bool:
 def robomimic_env_kwargs(task: Task, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """``env_kwargs`` as robomimic's datasets write them for ``task`` (robosuite <= 1.4
     names), from our defaults and any ``robosuite_kwargs`` the env was made with."""
-    from imle_gym.envs.robomimic.config import (
-        ENV_CONFIGURATIONS,
-        ROBOMIMIC_DEFAULTS,
-        ROBOMIMIC_OSC_POSE,
-    )
-
     # robomimic's 1.4-era names of the two-arm configurations: config.py's map, inverted.
     old_names = {new: old for old, new in ENV_CONFIGURATIONS.items() if old != "bimanual"}
 
@@ -100,56 +101,6 @@ def robomimic_episode(episode: Episode, env_id: str) -> Episode:
         next_obs = {k: np.concatenate([v[1:], v[-1:]]) for k, v in obs.items()}
         attrs["next_obs_last_row"] = "repeats obs (the final observation was not recorded)"
     return dataclasses.replace(episode, obs=obs, attrs=attrs, next_obs=next_obs)
-
-
-def convert(src: str | os.PathLike, dst: str | os.PathLike, overwrite: bool = False,
-            model_files: bool = True) -> Path:
-    """Rewrite a robomimic-task file of the earlier form (flat ``obs/state``, our env id
-    with ``type`` 2) in robomimic's form. With ``model_files`` (robosuite needed) each demo
-    gets its ``model_file`` and its exact final observation, by replaying it from its
-    first state."""
-    from imle_gym import demos
-    from imle_gym.errors import InvalidInput
-
-    ds = demos.load(src)
-    if not is_robomimic_task(ds.env_id):
-        raise InvalidInput(f"{src} was recorded in {ds.env_id!r}, not a robomimic task "
-                           f"({sorted(TASKS)})")
-    episodes = list(ds.episodes)
-    if model_files:
-        from tqdm.auto import tqdm
-
-        env = ds.make_env()
-        try:
-            episodes = [_with_model_and_final_obs(env, ds, ep)
-                        for ep in tqdm(episodes, desc=f"replay {Path(src).name}", unit="demo")]
-        finally:
-            env.close()
-    attrs = {k: v for k, v in _file_attrs(ds.path).items() if k not in ("env_args", "total",
-                                                                          IMLE_ENV_ATTR)}
-    return demos.save(dst, episodes, ds.env_id, ds.env_kwargs, masks=ds.masks or None,
-                      overwrite=overwrite, attrs=attrs)
-
-
-def _file_attrs(path: Path | None) -> dict[str, Any]:
-    from imle_gym.demos.store import read_attrs
-
-    return read_attrs(path) if path is not None else {}
-
-
-def _with_model_and_final_obs(env, ds, episode: Episode) -> Episode:
-    """Replay ``episode`` in ``env`` from its first state; keep the model and final obs."""
-    from imle_gym.envs.protocol import RESET_TO_STATE
-
-    obs, _ = env.reset(options={RESET_TO_STATE: episode.states[0]})
-    for action in episode.played_actions:
-        obs, *_ = env.step(action)
-    model = env.unwrapped.recording_attrs()
-    obs_type = ds.env_kwargs.get("obs_type", "state")
-    final = dict(obs) if isinstance(obs, dict) else {obs_type: obs}
-    next_obs = {k: np.concatenate([v[1:], np.asarray(final[k])[None]])
-                for k, v in episode.obs.items() if k in final}
-    return dataclasses.replace(episode, attrs={**episode.attrs, **model}, next_obs=next_obs)
 
 
 def read_imle_env_args(raw: Any) -> dict[str, Any] | None:

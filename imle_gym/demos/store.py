@@ -29,10 +29,10 @@ import h5py
 import numpy as np
 
 from imle_gym.demos import robomimic_layout
+from imle_gym.demos.env_meta import GYM_TYPE
 from imle_gym.demos.episode import Episode
 from imle_gym.errors import InvalidInput, MissingKey, refuse_to_overwrite
 
-GYM_TYPE, ROBOSUITE_TYPE = 2, 1
 _DEMO_NAME = re.compile(r"^demo_(\d+)$")
 
 

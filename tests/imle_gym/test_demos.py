@@ -160,3 +160,48 @@ def test_images_are_rerendered_from_states(pusht_demos):
     obs, _ = env.reset(options={"reset_to_state": ep.states[10]})
     np.testing.assert_array_equal(obs, ep.obs["pixels"][10])
     assert rendered.render_obs("pixels")[0].obs["pixels"] is ep.obs["pixels"]  # cached
+
+
+def _imports_of(path):
+    """Every module a file imports, at its top or inside a function."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:  # a.b import c: a.b.c
+            found |= {f"{node.module}.{a.name}" for a in node.names}
+            if node.module != "imle_gym.demos":  # its submodules, not the package face
+                found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+    return found
+
+
+def test_the_data_layer_has_no_import_loops_and_sees_envs_only_through_neutral_modules():
+    from pathlib import Path
+
+    import imle_gym.demos
+
+    folder = Path(imle_gym.demos.__file__).parent
+    modules = {p.stem: p for p in folder.glob("*.py") if p.stem != "__init__"}
+    graph = {name: {m.split(".")[2] for m in _imports_of(path)
+                    if m.startswith("imle_gym.demos.") and m.split(".")[2] in modules} - {name}
+             for name, path in modules.items()}
+    for name, path in modules.items():
+        imported = _imports_of(path)
+        face = {m for m in imported if m == "imle_gym.demos" or (
+            m.startswith("imle_gym.demos.") and m.split(".")[2] not in modules)}
+        assert not face, f"{name} imports the package face: {face}"
+        assert not any(m.startswith("imle_agents") for m in imported), name
+        concrete = {m for m in imported if m.startswith("imle_gym.envs.")
+                    and not m.startswith("imle_gym.envs.protocol")}
+        assert not concrete, f"{name} imports {concrete}"
+
+    def reaches(start, node, seen):
+        for nxt in graph[node]:
+            if nxt == start or (nxt not in seen and reaches(start, nxt, seen | {nxt})):
+                return True
+        return False
+
+    loops = sorted(name for name in graph if reaches(name, name, {name}))
+    assert not loops, f"import loops through {loops}"

@@ -10,7 +10,7 @@ pa = pytest.importorskip("pyarrow")
 import pyarrow.parquet as pq  # noqa: E402
 
 from imle_gym import demos  # noqa: E402
-from imle_gym.demos import lerobot_format, video  # noqa: E402
+from imle_gym.demos import lerobot_format, lerobot_writer, video  # noqa: E402
 from imle_gym.demos.lerobot_format import LeRobotFormatError  # noqa: E402
 
 FPS = 10
@@ -141,7 +141,7 @@ def test_export_then_import_round_trips(tmp_path):
                 for n in (7, 4, 9)]
     src = demos.save(tmp_path / "src.hdf5", episodes, "imle/PushT-v0",
                      {"obs_type": "pixels_agent_pos"}, attrs={"fps": 10.0})
-    out = lerobot_format.export_lerobot(src, tmp_path / "lerobot")
+    out = lerobot_writer.export_lerobot(src, tmp_path / "lerobot")
     info = json.loads((out / "meta/info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["fps"] == 10
     assert info["total_frames"] == 20 and info["features"]["observation.image"]["dtype"] == "video"
@@ -162,7 +162,7 @@ def test_export_then_import_round_trips(tmp_path):
         np.testing.assert_array_equal(again.rewards, ours.rewards)
         assert np.abs(again.obs["pixels"].astype(int) - ours.obs["pixels"]).mean() < 6
     with pytest.raises(FileExistsError):
-        lerobot_format.export_lerobot(src, tmp_path / "lerobot")
+        lerobot_writer.export_lerobot(src, tmp_path / "lerobot")
 
 
 def break_version(root):

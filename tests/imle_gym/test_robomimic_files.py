@@ -112,10 +112,15 @@ def test_without_robosuite_the_env_names_the_extra(tmp_path):
     import imle_gym
     from imle_gym.demos import make_from_demo_file
 
-    with pytest.raises(ImportError, match=r"imle-policy\[robomimic\]"):
-        imle_gym.make("imle/Can-v0")
-    with pytest.raises(ImportError, match=r"imle-policy\[robomimic\]"):
-        make_from_demo_file(write_robomimic_lift(tmp_path / "lift_ph.hdf5"))
+    from imle_gym.errors import MissingExtra
+
+    for make in (lambda: imle_gym.make("imle/Can-v0"),
+                 lambda: make_from_demo_file(write_robomimic_lift(tmp_path / "lift_ph.hdf5"))):
+        with pytest.raises(MissingExtra) as refused:
+            make()
+        message = str(refused.value)  # the extra and its own venv, named once
+        assert "robosuite" in message and message.count(".[robomimic,dev]") == 1
+        assert ".venv-robomimic" in message
 
 
 def can_episode(n, seed):
@@ -176,9 +181,9 @@ def test_files_of_the_earlier_form_keep_loading(tmp_path):
     ds = demos.load(path)
     assert ds.env_id == "imle/Can-v0" and ds.obs_keys == ["state"]
     np.testing.assert_array_equal(ds[0].obs["state"], ep.obs["state"])
-    from imle_gym.demos import robomimic_layout
+    from imle_gym.demos.convert import convert
 
-    new = robomimic_layout.convert(path, tmp_path / "new.hdf5", model_files=False)
+    new = convert(path, tmp_path / "new.hdf5", model_files=False)
     back = demos.load(new)
     assert back.env_meta["env_name"] == "PickPlaceCan" and back.env_id == "imle/Can-v0"
     np.testing.assert_array_equal(back[0].obs["state"], ep.obs["state"])

@@ -17,30 +17,21 @@ import warnings
 from typing import Any
 
 from imle_gym.errors import InvalidConfig, InvalidInput
+from imle_gym.robomimic_tasks import (  # noqa: F401  - the settings live beside the tasks
+    ENV_CONFIGURATIONS,
+    ROBOMIMIC_DEFAULTS,
+    ROBOMIMIC_OSC_POSE,
+)
 
-#: The arm controller of robomimic's datasets, in the old (robosuite <= 1.4) format.
-ROBOMIMIC_OSC_POSE: dict[str, Any] = {
-    "type": "OSC_POSE", "input_max": 1, "input_min": -1,
-    "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
-    "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
-    "kp": 150, "damping": 1, "impedance_mode": "fixed", "kp_limits": [0, 300],
-    "damping_limits": [0, 10], "position_limits": None, "orientation_limits": None,
-    "uncouple_pos_ori": True, "control_delta": True, "interpolation": None, "ramp_ratio": 0.2,
-}
 #: Part-controller types of robosuite <= 1.4 (a config with one of these is old-format).
 PART_TYPES = ("OSC_POSE", "OSC_POSITION", "IK_POSE", "JOINT_POSITION", "JOINT_VELOCITY",
               "JOINT_TORQUE")
 _RENAMED = {"damping": "damping_ratio", "damping_limits": "damping_ratio_limits"}
-#: robosuite 1.4 two-arm configuration names -> 1.5 names.
-ENV_CONFIGURATIONS = {"single-arm-opposed": "opposed", "single-arm-parallel": "parallel",
-                      "bimanual": "default"}
 #: robosuite arguments this package sets itself (rendering, cameras, episode length).
 OWNED_BY_ENV = ("has_renderer", "has_offscreen_renderer", "use_camera_obs", "use_object_obs",
                 "camera_names", "camera_heights", "camera_widths", "camera_depths",
                 "camera_segmentations", "render_camera", "render_gpu_device_id", "renderer",
                 "renderer_config", "ignore_done", "horizon", "hard_reset")
-#: robomimic's settings for every task: 20 Hz, sparse reward, its OSC_POSE controller.
-ROBOMIMIC_DEFAULTS: dict[str, Any] = {"control_freq": 20, "reward_shaping": False}
 
 
 def is_old_controller_config(config: dict[str, Any]) -> bool:
