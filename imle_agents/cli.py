@@ -102,10 +102,11 @@ def cmd_demo(args: argparse.Namespace) -> None:
 def _checkpoint_class(path: str):
     """The agent class a checkpoint holds."""
     from imle_agents.common.checkpoint import read_meta
-    from imle_agents.common.registry import agent_class_named
+    from imle_agents.common.registry import checkpoint_agent_class
 
-    name = read_meta(path).get("agent_class")
-    cls = agent_class_named(name)
+    meta = read_meta(path)
+    name = meta.get("agent_class")
+    cls = checkpoint_agent_class(meta)
     if cls is None:
         raise SystemExit(f"{path} holds an unknown agent {name!r}")
     return cls

@@ -7,6 +7,7 @@ than pulling in ``diffusers`` for it.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -65,6 +66,16 @@ class DDPMSampler(ChunkSampler):
         self.timesteps = [int(round(i * n / k)) for i in reversed(range(k))]
         self.ddim, self.clip = config.sampler == "ddim", config.clip_sample
         self.noise_steps = 0 if self.ddim else len(self.timesteps) - 1
+        self.config = config
+
+    def deterministic(self, steps: int = 10) -> DDPMSampler:
+        """DDIM (eta = 0) with ``steps`` steps on the same schedule: a chunk that is a
+        function of ``x_T = z`` alone."""
+        if self.ddim:
+            return self
+        config = copy.copy(self.config)
+        config.sampler, config.n_inference_steps = "ddim", steps
+        return DDPMSampler(config)
 
     def forward(self, generator, cond, z, noise=None):
         ac, steps = self.alphas_cumprod, self.timesteps

@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 import imle_gym
 from imle_agents.bench.common import markdown_table, write_measured
 from imle_agents.common.checkpoint import read_meta
-from imle_agents.common.registry import agent_class_named
+from imle_agents.common.registry import checkpoint_agent_class
 from imle_agents.finetune.latent import CodebookSteeringEnv, tracked_metric
 from imle_agents.finetune.residual import half_range
 from imle_gym.errors import InvalidInput
@@ -79,7 +79,7 @@ def headroom(checkpoint: str, episodes: int = 10, n_latents: int = 32,
     if agent_class == "SteeredAgent":
         raise InvalidInput(f"{checkpoint} is a fine-tuned SteeredAgent: measure the agent it "
                            "steers (the checkpoint given to imle finetune)")
-    agent = agent_class_named(agent_class).load(checkpoint, device="cpu")
+    agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint, device="cpu")
     env = CodebookSteeringEnv(imle_gym.make(agent.env_id, **agent.env_kwargs), agent,
                               n_latents=n_latents, codebook_seed=codebook_seed)
     figure = tracked_metric(env.metadata)

@@ -23,7 +23,7 @@ import numpy as np
 import imle_gym
 from imle_agents.bench.common import markdown_table, write_measured
 from imle_agents.common.checkpoint import read_meta
-from imle_agents.common.registry import agent_class_named
+from imle_agents.common.registry import checkpoint_agent_class
 from imle_gym.envs.ur3.env import GOAL_RADIUS, GOALS
 from imle_gym.errors import InvalidInput
 
@@ -49,7 +49,7 @@ def episode_outcome(agent, env, seed: int) -> dict:
 
 
 def load_ur3_agent(checkpoint: str):
-    agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
+    agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint,
                                                                          device="cpu")
     if agent.env_id != ENV_ID or agent.env_kwargs.get("obs_type", "state") != "state":
         raise InvalidInput(f"{checkpoint} was trained on {agent.env_id} "

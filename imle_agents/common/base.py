@@ -320,7 +320,8 @@ class BaseAgent:
         if not is_main_process():
             return Path(path)
         meta = {
-            "agent_class": type(self).__name__, "library_version": __version__,
+            "agent_class": type(self).__name__, "agent_module": type(self).__module__,
+            "library_version": __version__,
             "policy": self.policy_alias, "config": self.config.to_dict(), "seed": self.seed,
             "observation_space": spaces_json.space_to_dict(self.observation_space),
             "action_space": spaces_json.space_to_dict(self.action_space),

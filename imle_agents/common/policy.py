@@ -43,6 +43,15 @@ class ChunkSampler(nn.Module):
                 noise: torch.Tensor | None = None) -> torch.Tensor:
         raise NotImplementedError
 
+    def deterministic(self, steps: int = 10) -> ChunkSampler:
+        """A sampler whose chunk is a function of ``z`` alone (for steering the latent):
+        this one where it draws no noise; a stochastic sampler returns its deterministic
+        form (DDPM: DDIM with ``steps`` steps)."""
+        if self.noise_steps:
+            raise NotImplementedError(f"{type(self).__name__} draws noise and has no "
+                                      "deterministic form")
+        return self
+
 
 class OneStepSampler(ChunkSampler):
     """``chunk = G(z, cond)``: IMLE's single forward pass."""

@@ -73,12 +73,7 @@ def frozen_policy(agent, ddim_steps: int = 10) -> ChunkPolicy:
         raise InvalidInput(f"this {type(agent).__name__} is untrained: train it (learn) or "
                            "load a checkpoint before fine-tuning")
     policy = copy.deepcopy(agent.ema.averaged).cpu().eval().requires_grad_(False)
-    if policy.sampler.noise_steps:
-        from imle_agents.diffusion import DDPMSampler
-
-        cfg = copy.copy(agent.config)
-        cfg.sampler, cfg.n_inference_steps = "ddim", ddim_steps
-        policy.sampler = DDPMSampler(cfg)
+    policy.sampler = policy.sampler.deterministic(ddim_steps)
     return policy
 
 

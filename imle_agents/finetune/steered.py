@@ -168,7 +168,8 @@ class SteeredAgent:
             path = path.with_name(path.name + ".zip")
         path.parent.mkdir(parents=True, exist_ok=True)
         algo = next(k for k, v in sb3_algorithms().items() if isinstance(self.model, v))
-        meta = {"agent_class": type(self).__name__, "format_version": 1,
+        meta = {"agent_class": type(self).__name__, "agent_module": type(self).__module__,
+                "format_version": 1, "base_agent_module": type(self.agent).__module__,
                 "method": self.method, "algo": algo, "latent_bound": self.latent_bound,
                 "scale": self.scale, "ddim_steps": self.ddim_steps,
                 "base_agent_class": type(self.agent).__name__,
@@ -189,7 +190,7 @@ class SteeredAgent:
 
     @classmethod
     def load(cls, path: str | os.PathLike, env=None, device: str = "cpu", **_overrides):
-        from imle_agents.common.registry import agent_class_named
+        from imle_agents.common.registry import checkpoint_agent_class
 
         with zipfile.ZipFile(path) as zf:
             names = set(zf.namelist())
@@ -200,8 +201,8 @@ class SteeredAgent:
             with tempfile.TemporaryDirectory() as tmp:
                 base_path = Path(tmp) / "base.zip"
                 base_path.write_bytes(zf.read("base.zip"))
-                agent = agent_class_named(meta["base_agent_class"]).load(base_path, env=env,
-                                                                        device=device)
+                agent = checkpoint_agent_class(meta, "base_").load(base_path, env=env,
+                                                                   device=device)
             model = sb3_algorithms()[meta["algo"]].load(io.BytesIO(zf.read("rl.zip")),
                                                         device=device)
             codebook = (np.load(io.BytesIO(zf.read("codebook.npy")))

@@ -60,11 +60,11 @@ def make_env_fn(checkpoint: str, method: str, seed: int, worker: bool = False,
         import torch
 
         from imle_agents.common.checkpoint import read_meta
-        from imle_agents.common.registry import agent_class_named
+        from imle_agents.common.registry import checkpoint_agent_class
 
         if worker:
             torch.set_num_threads(1)
-        agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
+        agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint,
                                                                               device="cpu")
         return wrap(imle_gym.make(agent.env_id, **agent.env_kwargs), agent, method,
                     **wrapper_kwargs)
@@ -145,7 +145,7 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from imle_agents.common.checkpoint import read_meta
-    from imle_agents.common.registry import agent_class_named
+    from imle_agents.common.registry import checkpoint_agent_class
     from imle_agents.evaluation import evaluate
     from imle_agents.finetune.progress import (
         TEST_SEED,
@@ -171,7 +171,7 @@ def finetune(checkpoint: str | Path, out: str | Path, method: str = "latent",
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = str(checkpoint)
-    agent = agent_class_named(read_meta(checkpoint)["agent_class"]).load(checkpoint,
+    agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint,
                                                                           device="cpu")
     kwargs = {"latent_bound": latent_bound, "reward": reward, "scale": scale,
               "n_latents": n_latents, "codebook_seed": codebook_seed}

@@ -142,3 +142,44 @@ def _run_exported(path, fmt, inputs):
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     return session.run(["chunk"], {k: v.numpy() for k, v in inputs.items()})[0]
+
+
+def test_shared_machinery_and_fine_tuning_import_no_method_module(tmp_path, pusht_demos):
+    """common/ and finetune/ see agents through the registry and the policy module only:
+    a checkpoint names the module of its class, and a sampler gives its deterministic
+    form itself, so neither imports IMLE, Diffusion, Flow or the package face."""
+    import ast
+
+    import imle_agents
+    from imle_agents.common.checkpoint import read_meta
+    from imle_agents.common.registry import checkpoint_agent_class
+
+    root = Path(imle_agents.__file__).parent
+    methods = {"imle_agents", "imle_agents.imle", "imle_agents.diffusion",
+               "imle_agents.flow_matching"}
+    for path in [*root.glob("common/*.py"), *root.glob("finetune/*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ({node.module} if isinstance(node, ast.ImportFrom) else
+                     {a.name for a in node.names} if isinstance(node, ast.Import) else set())
+            assert not names & methods, f"{path.name} imports {names & methods}"
+    agent = IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), seed=0, down_dims=(16, 32),
+                      n_groups=4, n_samples=4).learn(pusht_demos.subset(3, seed=0), n_steps=1)
+    agent.save(tmp_path / "imle.zip")
+    meta = read_meta(tmp_path / "imle.zip")
+    assert meta["agent_module"] == "imle_agents.imle"
+    assert checkpoint_agent_class(meta) is IMLEAgent
+    old = {k: v for k, v in meta.items() if k != "agent_module"}  # before modules were named
+    assert checkpoint_agent_class(old) is IMLEAgent
+
+
+def test_a_stochastic_sampler_gives_its_deterministic_form():
+    from imle_agents import DiffusionAgent
+
+    agent = DiffusionAgent("MlpPolicy", gym.make("imle/PushT-v0"), seed=0, down_dims=(16, 32),
+                           n_groups=4, timestep_embed_dim=8, n_train_steps=20,
+                           n_inference_steps=20)
+    sampler = agent.policy.sampler
+    assert sampler.noise_steps == 19
+    ddim = sampler.deterministic(5)
+    assert ddim.noise_steps == 0 and ddim.ddim and len(ddim.timesteps) == 5
+    assert ddim.deterministic(5) is ddim and sampler.timesteps[0] == 19  # its own unchanged

@@ -111,7 +111,6 @@ def test_an_agent_trains_one_step_from_a_robomimic_file(tmp_path):
 def test_without_robosuite_the_env_names_the_extra(tmp_path):
     import imle_gym
     from imle_gym.demos import make_from_demo_file
-
     from imle_gym.errors import MissingExtra
 
     for make in (lambda: imle_gym.make("imle/Can-v0"),
