@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 import imle_gym
 from imle_agents.bench.common import markdown_table, write_measured
 from imle_agents.common.checkpoint import read_meta
+from imle_agents.common.context import executed_part
 from imle_agents.common.registry import checkpoint_agent_class
 from imle_agents.finetune.latent import CodebookSteeringEnv, tracked_metric
 from imle_agents.finetune.residual import half_range
@@ -68,8 +69,7 @@ def chunk_spread(env: CodebookSteeringEnv) -> np.ndarray:
     n = len(env.codebook)
     window = {k: v.expand(n, *v.shape[1:]) for k, v in runner.window().items()}
     chunks = runner.policy(window, torch.as_tensor(env.codebook).view(n, *runner.chunk_shape))
-    first = runner.t_o - 1
-    executed = np.clip(chunks.numpy()[:, first:first + runner.t_a], runner.low, runner.high)
+    executed = executed_part(chunks.numpy(), runner.t_o, runner.t_a, runner.low, runner.high)
     return executed.std(axis=0).mean(axis=0)
 
 

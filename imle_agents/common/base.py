@@ -32,7 +32,7 @@ from gymnasium import spaces
 from imle_agents.common import observations as inputs
 from imle_agents.common.checkpoint import load_checkpoint, save_checkpoint, upgrade_tensors
 from imle_agents.common.config import AgentConfig
-from imle_agents.common.context import EnvContext, PolicyContext
+from imle_agents.common.context import EnvContext, PolicyContext, executed_part, next_actions
 from imle_agents.common.ema import EMA
 from imle_agents.common.policy import ChunkPolicy, ChunkSampler, OneStepSampler
 from imle_agents.common.presets import warn_if_emulated_bf16
@@ -257,17 +257,17 @@ class BaseAgent:
                 ctx.reset(int(i))
         for i in range(n):
             ctx.push(i, {k: v[i] for k, v in obs.items()})
-        need = [i for i in range(n) if not ctx.envs[i].queue]
-        if need:
+
+        def plan(need: list[int]) -> np.ndarray:
             self.ema.averaged.eval()
             chunks = self._plan(self._tensors(ctx.window(need)), [ctx.envs[i] for i in need])
-            actions = self._to_actions(chunks)
-            first = self.config.obs_horizon - 1
             for j, i in enumerate(need):
-                ctx.envs[i].queue.extend(actions[j, first:first + self.config.action_horizon])
                 ctx.envs[i].previous_chunk = chunks[j]
                 ctx.envs[i].n_replans += 1
-        action = np.stack([ctx.envs[i].queue.popleft() for i in range(n)])
+            cfg = self.config
+            return executed_part(self._to_actions(chunks), cfg.obs_horizon, cfg.action_horizon)
+
+        action = next_actions([env.queue for env in ctx.envs], plan)
         if state is None:
             self._context = ctx
         return (action if batched else action[0]), ctx

@@ -1,8 +1,13 @@
-"""Per-environment rollout context that ``predict`` keeps: history, plan, randomness."""
+"""Per-environment rollout context that ``predict`` keeps: history, plan, randomness; and
+the two rules every rollout of a chunk policy follows (``predict``, the fine-tuning
+wrappers, ``SteeredAgent`` and the headroom bench all use them): which part of a chunk
+is executed (:func:`executed_part`), and re-planning only the envs whose queue of
+planned actions is empty (:func:`next_actions`)."""
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,3 +65,25 @@ class PolicyContext:
         keys = self.envs[indices[0]].history[0].keys()
         return {k: np.stack([np.stack([h[k] for h in self.envs[i].history]) for i in indices])
                 for k in keys}
+
+
+def executed_part(chunks: np.ndarray, obs_horizon: int, action_horizon: int,
+                  low: np.ndarray | None = None, high: np.ndarray | None = None) -> np.ndarray:
+    """The ``T_a`` actions of chunks (..., T_p, A) that are executed: from the step of the
+    newest observation (index ``T_o - 1``, as the chunk starts with the window's first
+    step) on; clipped to ``[low, high]`` where given."""
+    first = obs_horizon - 1
+    part = chunks[..., first:first + action_horizon, :]
+    return part if low is None else np.clip(part, low, high)
+
+
+def next_actions(queues: Sequence[deque],
+                 plan: Callable[[list[int]], Sequence[np.ndarray]]) -> np.ndarray:
+    """One action per env: ``plan(need)`` is called once, batched, for the envs whose
+    queue is empty and returns their executed actions, which are queued; then every env's
+    next action is taken from its queue."""
+    need = [i for i, queue in enumerate(queues) if not queue]
+    if need:
+        for i, actions in zip(need, plan(need)):
+            queues[i].extend(actions)
+    return np.stack([queue.popleft() for queue in queues])

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from imle_agents.common.context import executed_part
 from imle_agents.common.observations import internal_spaces
 from imle_agents.common.policy import BOX_KEY, ChunkPolicy
 from imle_gym.errors import InvalidInput
@@ -145,8 +146,7 @@ class ChunkRunner:
         """The ``T_a`` actions to execute for latent ``z`` (flat or (T_p, A))."""
         z = torch.as_tensor(np.asarray(z, np.float32).reshape(1, *self.chunk_shape))
         chunk = self.policy(self.window(), z)[0].numpy()
-        first = self.t_o - 1
-        return np.clip(chunk[first:first + self.t_a], self.low, self.high)
+        return executed_part(chunk, self.t_o, self.t_a, self.low, self.high)
 
 
 class ChunkReward:

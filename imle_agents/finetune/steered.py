@@ -18,6 +18,7 @@ import numpy as np
 from gymnasium import spaces
 
 from imle_agents.common import observations as inputs
+from imle_agents.common.context import next_actions
 from imle_agents.common.registry import register_agent
 from imle_agents.finetune.latent import ChunkRunner, frozen_policy
 from imle_agents.finetune.residual import BaseActor, base_chunk_and_observation, corrected
@@ -117,13 +118,12 @@ class SteeredAgent:
         for rollout, o in zip(envs, obs):
             (rollout.runner.push if rollout.started else rollout.runner.start)(o)
             rollout.started = True
-        need = [i for i, r in enumerate(envs) if not r.queue]
-        if need:
-            self._plan(envs, need, deterministic)
-        return np.stack([r.queue.popleft() for r in envs]).astype(self.action_space.dtype)
+        actions = next_actions([r.queue for r in envs],
+                               lambda need: self._plan(envs, need, deterministic))
+        return actions.astype(self.action_space.dtype)
 
-    def _plan(self, envs: list[_Rollout], need: list[int], deterministic: bool) -> None:
-        """Queue the next chunk of each env in ``need``, one batched SB3 prediction."""
+    def _plan(self, envs: list[_Rollout], need: list[int], deterministic: bool) -> list:
+        """The executed actions of each env in ``need``, one batched SB3 prediction."""
         low, high = self.action_space.low, self.action_space.high
         if self.method == "episode":  # a latent is chosen at the first plan, then held
             need_latent = [i for i in need if envs[i].latent is None]
@@ -133,15 +133,14 @@ class SteeredAgent:
                                                deterministic=deterministic)
                 for j, i in enumerate(need_latent):
                     envs[i].latent = self.codebook[int(np.ravel(action[j])[0])]
-            for i in need:
-                envs[i].queue.extend(envs[i].runner.actions(envs[i].latent))
-            return
+            return [envs[i].runner.actions(envs[i].latent) for i in need]
         if self.method == "chunk-residual":
             base, rl_obs = zip(*(base_chunk_and_observation(envs[i].runner, low, high)
                                  for i in need))
         else:
             rl_obs = [envs[i].runner.observation() for i in need]
         action, _ = self.model.predict(_stacked(rl_obs), deterministic=deterministic)
+        planned = []
         for j, i in enumerate(need):
             if self.method == "chunk-residual":
                 chunk = corrected(base[j], action[j].reshape(base[j].shape), self.scale,
@@ -151,7 +150,8 @@ class SteeredAgent:
             else:
                 z = np.clip(action[j], -self.latent_bound, self.latent_bound)
                 chunk = envs[i].runner.actions(z)
-            envs[i].queue.extend(chunk)
+            planned.append(chunk)
+        return planned
 
     def _residual_actions(self, ctx, obs: list, batch, starts, deterministic) -> np.ndarray:
         base, ctx["base"] = self.agent.predict(batch, state=ctx["base"], episode_start=starts,

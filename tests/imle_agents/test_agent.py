@@ -290,3 +290,23 @@ def test_learn_for_minutes_ends_the_lr_schedule_at_its_last_step(pusht_demos, mo
     agent.learn(pusht_demos.subset(4, seed=0), max_minutes=0.1)  # 6 s of that clock
     assert 40 <= agent.num_steps <= 120 and agent.total_steps == agent.num_steps
     assert agent.scheduler.get_last_lr()[0] < 0.05 * agent.config.learning_rate
+
+
+def test_one_rollout_rule_plans_only_the_envs_whose_queue_is_empty():
+    from collections import deque
+
+    from imle_agents.common.context import executed_part, next_actions
+
+    chunks = np.arange(2 * 16 * 1, dtype=float).reshape(2, 16, 1)  # T_p = 16, A = 1
+    part = executed_part(chunks, obs_horizon=2, action_horizon=8, low=-1e9, high=20)
+    assert part.shape == (2, 8, 1) and part[0, 0, 0] == 1 and part[1, -1, 0] == 20  # clipped
+    calls = []
+
+    def plan(need):
+        calls.append(list(need))
+        return [np.full((3, 1), float(i)) for i in need]
+
+    queues = [deque([np.array([9.0])]), deque(), deque()]
+    assert next_actions(queues, plan).ravel().tolist() == [9.0, 1.0, 2.0]
+    assert next_actions(queues, plan).ravel().tolist() == [0.0, 1.0, 2.0]
+    assert calls == [[1, 2], [0]] and [len(q) for q in queues] == [2, 1, 1]
