@@ -15,7 +15,8 @@ and without temporal consistency, so its two rows of the table are paired. A cel
 the paper's "max success over evaluations / mean of the last 3", averaged over seeds.
 
 Every run is written to ``OUT/paper/<task>_<regime>_<method>_seed<S>.json`` as it
-finishes; a run in progress saves itself at every evaluation (``OUT/paper/partial/``),
+finishes, its trained agent beside it (``.zip``, for ``imle eval`` or ``imle finetune``);
+a run in progress saves itself at every evaluation (``OUT/paper/partial/``),
 so ``--resume`` continues a grid cut anywhere, a killed run from its last evaluation.
 ``OUT/paper/grid.json`` records the budgets; ``--resume`` with another budget, number of
 evaluations, episodes or demo file for a task already run is refused. Tasks whose
@@ -314,8 +315,10 @@ def main() -> None:
                             continue
                         write_json(out, run(task, regime, method, seed, subset, budget,
                                             settings, folder, args.device))
-                        for stale in (folder / "partial").glob(f"{out.stem}.*"):
-                            stale.unlink()
+                        # The trained agent stays beside its run (imle eval, imle finetune).
+                        part = folder / "partial" / out.stem
+                        part.with_suffix(".zip").replace(out.with_suffix(".zip"))
+                        part.with_suffix(".json").unlink()
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished runs are kept in {folder}; the run in progress "
               "goes on from its last evaluation when you run the same command with "

@@ -30,6 +30,10 @@ def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, mo
     assert set(first["rows"]) == {"imle", "imle_no_consistency"}  # one agent, both rows
     assert 0 < first["train_minutes"] < saved["evaluations"][1]["train_minutes"]
     assert not list((out / "paper" / "partial").iterdir())  # the finished run's part is gone
+    from imle_agents import IMLEAgent
+
+    kept = IMLEAgent.load(out / "paper" / "pusht_20_imle_seed0.zip")  # its agent stays
+    assert kept.num_steps == saved["gradient_steps"]
     text = (out / "paper.md").read_text()
     assert "(0.10/0.07)" in text and "not run (0.59/0.54)" in text  # the paper's beside
     assert (out / "paper.png").exists()
