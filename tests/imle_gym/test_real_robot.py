@@ -465,6 +465,34 @@ def test_record_command_writes_a_demo_file_from_a_sim(serve, tmp_path, capsys):
     connect(server).close()  # the refused run left the robot free
 
 
+def test_a_recording_killed_mid_episode_keeps_every_kept_episode(serve, tmp_path):
+    """SIGKILL (no handler runs) while the third episode is being recorded: the .partial
+    file loads, with every episode that was kept before it, whole."""
+    from imle_gym import demos
+
+    server = serve()
+    out = tmp_path / "rec.hdf5"
+    command = [sys.executable, "-u", "-m", "imle_agents.cli", "record", "--robot",
+               server.endpoint, "--token", TOKEN, "--teleop", "expert", "-n", "50", "--yes",
+               "--seed", "0", "-o", str(out)]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    try:
+        kept = 0
+        for line in proc.stdout:  # "episode 2: ... kept": episode 1 is on disk by then
+            kept += line.rstrip().endswith(": kept")
+            if kept == 2:
+                break
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == -signal.SIGKILL and not out.exists()
+    data = demos.load(out.with_name(out.name + ".partial"))
+    assert 1 <= len(data) <= 3
+    for episode in data.episodes:
+        assert episode.attrs["success"] and len(episode.actions) == len(episode.obs["state"])
+
+
 def test_watchdog_holds_a_lockstep_robot_too(serve):
     server = serve(watchdog_s=0.2)
     env = connect(server)
