@@ -32,7 +32,7 @@ env = imle_gym.make("imle/PushT-v0", obs_type="pixels_agent_pos")
 cls = AGENTS[{kind!r}]
 config = {{**cpu_preset(cls, reuse_latents=False), "batch_size": {batch}, **{config!r}}}
 agent = cls("MultiInputPolicy", env, seed=0, **config)
-run = agent.trainer.setup_learn(demos, 10, None, None, None, 0, 0, None)
+run = agent.trainer.setup_learn(demos, n_steps=10)
 rng = np.random.default_rng(0)
 steps, gathers = [], []
 for i in range({repeats} + 2):

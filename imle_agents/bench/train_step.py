@@ -63,7 +63,7 @@ torch.manual_seed(0)
 demos = demo_store.load(shipped_demos("pusht")).subset(50, seed=0)
 agent = AGENTS[{kind!r}]("MlpPolicy", imle_gym.make("imle/PushT-v0"), seed=0,
                          down_dims={dims}, batch_size={batch}, **{config!r})
-run = agent.trainer.setup_learn(demos, 10, None, None, None, 0, 0, None)
+run = agent.trainer.setup_learn(demos, n_steps=10)
 reuse, b, extra = {reuse}, {batch}, {extra!r}
 groups = [np.arange(g * b, (g + 1) * b) for g in range(reuse)]
 if extra == "compile":  # the generator's forward through inductor; its shapes vary

@@ -203,8 +203,10 @@ class BaseAgent:
         EMA weights (``best_state``, ``restore_best()``).
         """
         warn_if_emulated_bf16(self.config, self.device, bool(self.policy.image_keys))
-        run = self.trainer.setup_learn(demos, n_steps, n_epochs, callback, eval_env,
-                                       eval_freq, n_eval_episodes, max_minutes)
+        run = self.trainer.setup_learn(demos, n_steps=n_steps, n_epochs=n_epochs,
+                                       callback=callback, eval_env=eval_env,
+                                       eval_freq=eval_freq, n_eval_episodes=n_eval_episodes,
+                                       max_minutes=max_minutes)
         self.trainer.loop(run, progress_bar, log_interval)
         self._context = None
         return self
@@ -227,7 +229,8 @@ class BaseAgent:
         self.seed = int(seed)
         torch.manual_seed(self.seed)
         self._rng = torch.Generator().manual_seed(self.seed)
-        self._np_rng = np.random.default_rng(self.seed)
+        if hasattr(self, "trainer"):  # the trainer's batch order (seeded as it is built)
+            self.trainer.reseed(self.seed)
         self._context = None
 
     def reset(self) -> None:

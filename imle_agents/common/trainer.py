@@ -49,8 +49,13 @@ class Trainer:
                                            weight_decay=cfg.weight_decay)
         self.num_steps = 0
         self.total_steps = 1
+        self.reseed(agent.seed)
         self.group = distributed.current()
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self._lr_factor)
+
+    def reseed(self, seed: int) -> None:
+        """The order of the training windows: drawn from this generator, seeded here."""
+        self.rng = np.random.default_rng(seed)
 
     def _lr_factor(self, step: int) -> float:
         warmup = min(self.agent.config.warmup_steps, max(1, self.total_steps // 10))
@@ -60,8 +65,9 @@ class Trainer:
         return 0.5 * (1.0 + math.cos(math.pi * progress))
 
     # -- setup -------------------------------------------------------------------------
-    def setup_learn(self, demos, n_steps, n_epochs, callback, eval_env, eval_freq,
-                    n_eval_episodes, max_minutes) -> Run:
+    def setup_learn(self, demos, *, n_steps: int | None = None, n_epochs: int | None = None,
+                    callback=None, eval_env: str | None = None, eval_freq: int = 0,
+                    n_eval_episodes: int = 10, max_minutes: float | None = None) -> Run:
         agent, cfg = self.agent, self.agent.config
         if isinstance(demos, str | os.PathLike):
             demos = demo_store.load(demos)
@@ -115,7 +121,7 @@ class Trainer:
         distributed.broadcast_module(agent.policy)
         distributed.broadcast_module(agent.ema.averaged)
         if not group.rows_of_one_batch and agent.seed is not None:
-            agent._np_rng = np.random.default_rng([agent.seed, group.rank])
+            self.rng = np.random.default_rng([agent.seed, group.rank])
             torch.manual_seed(agent.seed * 1_000_003 + group.rank)
 
     def fit_normalizers(self, train: demo_store.DemoDataset) -> None:
@@ -137,14 +143,14 @@ class Trainer:
         bar = tqdm(total=planned if planned < UNMEASURED else None, unit="step",
                    desc=f"train {type(agent).__name__}",
                    disable=not progress_bar or not group.is_main)
-        order, cursor = agent._np_rng.permutation(len(run.windows)), 0
+        order, cursor = self.rng.permutation(len(run.windows)), 0
         t0, losses, step = time.perf_counter(), [], 0
         if clock is not None:
             clock.start(t0)
         try:
             while step < planned:
                 if cursor + run.batch > len(order):
-                    order, cursor = agent._np_rng.permutation(len(run.windows)), 0
+                    order, cursor = self.rng.permutation(len(run.windows)), 0
                 indices, cursor = order[cursor:cursor + run.batch], cursor + run.batch
                 if group.rows_of_one_batch:
                     indices = indices[group.rank::group.world]
