@@ -36,10 +36,11 @@ from imle_agents.common.context import EnvContext, PolicyContext, executed_part,
 from imle_agents.common.ema import EMA
 from imle_agents.common.policy import ChunkPolicy, ChunkSampler, OneStepSampler
 from imle_agents.common.presets import warn_if_emulated_bf16
-from imle_agents.common.trainer import Trainer
+from imle_agents.common.trainer import Trainer, TrainingSpec
 from imle_agents.version import __version__
+from imle_gym import demos as demo_store
 from imle_gym import spaces_json
-from imle_gym.errors import InvalidInput
+from imle_gym.errors import InvalidConfig, InvalidInput
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -110,8 +111,10 @@ class BaseAgent:
         self.policy = ChunkPolicy(self.obs_spaces, int(action_space.shape[0]), self.config,
                                   self._build_sampler(), self.time_conditioned).to(self.device)
         self.ema = EMA(self.policy, self.config.ema_decay)
-        self.trainer = Trainer(self)
-        self.logs: list[dict[str, float]] = []
+        self.trainer = Trainer(TrainingSpec(
+            policy=self.policy, ema=self.ema, config=self.config, losses=self._losses,
+            start_training=self._start_training, device=self.device, seed=self.seed,
+            name=type(self).__name__, verbose=verbose, tensorboard_log=tensorboard_log))
         self._context: PolicyContext | None = None
 
     # -- what subclasses define --------------------------------------------------------
@@ -170,6 +173,16 @@ class BaseAgent:
         return sum(p.numel() for p in self.policy.parameters())
 
     @property
+    def logs(self) -> list[dict[str, float]]:
+        """One record per ``log_interval`` steps: step, loss, lr, seconds (valid_loss)."""
+        return self.trainer.logs
+
+    @property
+    def eval_callback(self):
+        """The ``EvalCallback`` of the last ``learn(eval_env=..., eval_freq=...)``."""
+        return self.trainer.eval_callback
+
+    @property
     def num_steps(self) -> int:
         return self.trainer.num_steps
 
@@ -203,13 +216,30 @@ class BaseAgent:
         EMA weights (``best_state``, ``restore_best()``).
         """
         warn_if_emulated_bf16(self.config, self.device, bool(self.policy.image_keys))
-        run = self.trainer.setup_learn(demos, n_steps=n_steps, n_epochs=n_epochs,
-                                       callback=callback, eval_env=eval_env,
+        demos = self._matched(demos)
+        run = self.trainer.setup_learn(demos, self.demo_keys, owner=self, n_steps=n_steps,
+                                       n_epochs=n_epochs, callback=callback,
+                                       eval_env=eval_env, eval_env_kwargs=self.env_kwargs,
                                        eval_freq=eval_freq, n_eval_episodes=n_eval_episodes,
                                        max_minutes=max_minutes)
         self.trainer.loop(run, progress_bar, log_interval)
         self._context = None
         return self
+
+    def _matched(self, demos) -> demo_store.DemoDataset:
+        """The demos (a path or a DemoDataset) matched to this agent's spaces: which demo
+        key feeds each observation (kept in ``demo_keys``), and the env they name as the
+        agent's, where it has none yet."""
+        if isinstance(demos, str | os.PathLike):
+            demos = demo_store.load(demos)
+        elif not isinstance(demos, demo_store.DemoDataset):
+            raise InvalidConfig("demos must be a file path or a DemoDataset, got "
+                                f"{type(demos).__name__}")
+        self.demo_keys = inputs.match_demo_keys(self.obs_spaces, self.action_space, demos,
+                                                self.config.obs_key, self.demo_keys)
+        if not self.policy.fitted and self.env_id is None and demos.env_id:
+            self.env_id, self.env_kwargs = demos.env_id, demos.env_kwargs
+        return demos
 
     def validation_loss(self, windows, n_batches: int = 4) -> float:
         """The objective's loss on held-out windows with the EMA weights (fixed draws)."""

@@ -310,3 +310,26 @@ def test_one_rollout_rule_plans_only_the_envs_whose_queue_is_empty():
     assert next_actions(queues, plan).ravel().tolist() == [9.0, 1.0, 2.0]
     assert next_actions(queues, plan).ravel().tolist() == [0.0, 1.0, 2.0]
     assert calls == [[1, 2], [0]] and [len(q) for q in queues] == [2, 1, 1]
+
+
+def test_the_trainer_owns_its_state_and_sees_only_what_the_agent_hands_it(pusht_demos):
+    """common/trainer.py reads no attribute of an agent (it gets a TrainingSpec); the agent
+    reads its logs, steps and evaluation through the trainer, and reseeding reaches the
+    trainer's batch order."""
+    import ast
+    from pathlib import Path
+
+    import imle_agents.common.trainer as trainer_module
+
+    tree = ast.parse(Path(trainer_module.__file__).read_text())
+    touched = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)
+               and isinstance(n.value, ast.Name) and n.value.id == "agent"}
+    assert not touched, f"the trainer reads agent.{touched}"
+    agent = IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), seed=0, **TINY)
+    agent.learn(pusht_demos.subset(4, seed=0), n_steps=3, log_interval=1)
+    assert agent.logs is agent.trainer.logs and len(agent.logs) == 3
+    assert agent.num_steps == agent.trainer.num_steps == 3 and agent.demo_keys == {"obs": "state"}
+    agent.set_random_seed(7)
+    assert agent.trainer.spec.seed == 7
+    np.testing.assert_array_equal(agent.trainer.rng.permutation(10),
+                                  np.random.default_rng(7).permutation(10))
