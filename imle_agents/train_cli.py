@@ -114,7 +114,7 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
     from imle_agents.common.observations import default_policy
     from imle_agents.common.presets import cpu_preset
     from imle_gym import demos as demo_store
-    from imle_gym.errors import InvalidInput
+    from imle_gym.errors import InvalidInput, refuse_to_overwrite
 
     cls = agent_class(args.agent)
     check_budget(args)
@@ -132,8 +132,9 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
         ds, env_kwargs = pixel_demos(ds, args.demos, args.obs_type)
     out = Path(args.out)
     checkpoint = out / "agent.zip"
-    if checkpoint.exists() and not args.overwrite and not args.resume:
-        raise SystemExit(f"{checkpoint} exists; pass --overwrite, or --resume to continue it")
+    if not args.resume:
+        refuse_to_overwrite(checkpoint, args.overwrite, f", or --resume {checkpoint} to "
+                            "continue it")
     if args.resume:
         agent = cls.load(args.resume, device=args.device)
     else:

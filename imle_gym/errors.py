@@ -32,12 +32,12 @@ class InvalidConfig(InputError, TypeError):
     """A configuration key or type the component does not take."""
 
 
-def refuse_to_overwrite(path, overwrite: bool = False, what: str = "") -> None:
-    """The one "already there" refusal: FileExistsError naming ``path`` (and ``what`` in
-    it) unless ``overwrite``; from Python pass ``overwrite=True``, on the command line
-    ``--overwrite``."""
+def refuse_to_overwrite(path, overwrite: bool = False, other: str = "") -> None:
+    """The one "already there" refusal: FileExistsError naming ``path`` unless
+    ``overwrite``; from Python pass ``overwrite=True``, on the command line
+    ``--overwrite``. ``other``: another way out, said after it ("or --resume to ...")."""
     from pathlib import Path
 
     if not overwrite and Path(path).exists():
-        raise FileExistsError(f"{path}{what} exists; pass --overwrite (overwrite=True in "
-                              "Python) to replace it")
+        raise FileExistsError(f"{path} exists; pass --overwrite (overwrite=True in Python) "
+                              f"to replace it{other}")

@@ -46,8 +46,9 @@ def test_collect_train_eval_replay(tmp_path, capsys):
     assert "(deterministic actions" in capsys.readouterr().out
     assert json.loads((tmp_path / "det.json").read_text())["deterministic"] is True
     assert (tmp_path / "eval.mp4").stat().st_size > 1000
-    with pytest.raises(SystemExit, match="exists"):
+    with pytest.raises(SystemExit):
         main(["train", "--demos", str(demos), "--steps", "1", "--out", str(out)])
+    assert "exists; pass --overwrite" in capsys.readouterr().err  # the one refusal
 
 
 def test_help_names_every_command_and_every_bench_suite(capsys):
