@@ -23,6 +23,7 @@ from imle_gym.real import (
     UnsafeAction,
     protocol,
 )
+from imle_gym.real.server import PLAIN_ERROR
 from tests.conftest import wait_until
 
 TOKEN = "test-token-0123"
@@ -463,6 +464,65 @@ def test_record_command_writes_a_demo_file_from_a_sim(serve, tmp_path, capsys):
               "-n", "1", "--yes", "-o", str(out)])
     assert len(demos.load(out)) == 1
     connect(server).close()  # the refused run left the robot free
+
+
+def test_random_frames_and_mutated_messages_are_each_refused_with_a_code(serve):
+    """Property-based (hypothesis): any frames, and any mutation of a valid message (a
+    flipped byte, a cut, a dropped, repeated or swapped frame), get a refusal that names
+    its code; the server stays up and a client's next request is answered."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    server = serve()
+    token = TOKEN.encode()
+    sock = zmq.Context.instance().socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(server.endpoint)
+    codes = {c.encode() for c in protocol.PROTOCOL_CODES}
+
+    def valid(kind: str, seed: int) -> list[bytes]:
+        arrays = {"a": np.random.default_rng(seed).normal(size=2)} if kind == "step" else {}
+        return protocol.encode(token, kind, {"seed": seed}, arrays)
+
+    def mutate(frames: list[bytes], how: str, at: int, byte: int) -> list[bytes]:
+        frames, i = list(frames), at % len(frames)
+        if how == "flip" and frames[i]:
+            j = byte % len(frames[i])
+            frames[i] = frames[i][:j] + bytes([frames[i][j] ^ 0xFF]) + frames[i][j + 1:]
+        elif how == "cut" and frames[i]:  # strictly shorter
+            frames[i] = frames[i][: byte % len(frames[i])]
+        elif how == "drop" and len(frames) > 1:
+            del frames[i]
+        elif how == "repeat":
+            frames.insert(i, frames[i])
+        elif how == "swap" and len(frames) > 1:
+            frames[i], frames[i - 1] = frames[i - 1], frames[i]
+        else:
+            frames[i] = frames[i] + b"\x00"
+        return frames
+
+    messages = st.one_of(
+        st.lists(st.binary(max_size=300), min_size=1, max_size=5),
+        st.builds(mutate, st.builds(valid, st.sampled_from(["status", "step", "reset"]),
+                                    st.integers(0, 10**6)),
+                  st.sampled_from(["flip", "cut", "drop", "repeat", "swap", "append"]),
+                  st.integers(0, 50), st.integers(0, 10**6)))
+
+    @settings(max_examples=150, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(messages)
+    def refused(frames):
+        sock.send_multipart(frames)
+        assert sock.poll(5000), "no answer: the server went quiet"
+        reply = sock.recv_multipart()
+        assert reply[0] == PLAIN_ERROR and reply[1] in codes, reply[:2]
+
+    refused()
+    env = connect(server)  # a valid client is still served
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+    sock.close()
 
 
 def test_a_recording_killed_mid_episode_keeps_every_kept_episode(serve, tmp_path):
