@@ -190,13 +190,24 @@ def cmd_serve(args: argparse.Namespace) -> None:
     kwargs = json.loads(args.driver_kwargs) if args.driver_kwargs else {}
     server = RobotServer(load_driver(args.driver, **kwargs), bind=args.bind, token=args.token,
                          lockstep=args.lockstep, watchdog_s=args.watchdog,
-                         lease_s=args.lease, max_relative_target=args.max_relative_target)
+                         lease_s=args.lease, max_relative_target=args.max_relative_target,
+                         curve=args.curve)
+    link = "encrypted (CURVE)" if server.encrypted else "authenticated, not encrypted"
     print(f"imle serve: {args.driver} on {server.endpoint} "
-          f"({'lockstep' if args.lockstep else f'{server.driver.control_hz:g} Hz'}); Ctrl-C stops")
+          f"({'lockstep' if args.lockstep else f'{server.driver.control_hz:g} Hz'}; {link}); "
+          "Ctrl-C stops")
     try:
         server.serve_forever()
     except KeyboardInterrupt:
         print("stopped; the robot was told to hold")
+
+
+def cmd_curve_keys(args: argparse.Namespace) -> None:
+    from imle_gym.real.curve import make_keys
+
+    public, secret = make_keys(args.folder, args.overwrite)
+    print(f"{secret}: the server's (keep it on the robot machine: imle serve --curve "
+          f"{args.folder}); {public}: give it to every client (--server-key {public})")
 
 
 def cmd_record(args: argparse.Namespace) -> None:
@@ -206,7 +217,8 @@ def cmd_record(args: argparse.Namespace) -> None:
     from imle_gym.real.record import ExpertTeleop, MouseTeleop, record
 
     refuse_to_overwrite(args.out, args.overwrite)
-    env = RealRobotEnv(args.robot, token=args.token, render_mode="rgb_array")
+    env = RealRobotEnv(args.robot, token=args.token, render_mode="rgb_array",
+                       server_key=args.server_key)
     try:
         info = env.server_info
         if args.teleop == "expert" and not info.get("env_id"):
@@ -337,11 +349,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="release control after this many silent seconds")
     p.add_argument("--max-relative-target", type=float, default=None,
                    help="cap on each action value's change per step")
+    p.add_argument("--curve", default=None, metavar="KEYDIR",
+                   help="encrypt the link with the key pair in KEYDIR (imle curve-keys); "
+                   "clients then need KEYDIR/server.key")
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("curve-keys", help="make the key pair that imle serve --curve uses")
+    p.add_argument("folder", help="where to write server.key (public) and server.key_secret")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_curve_keys)
 
     p = sub.add_parser("record", help="record teleoperated demos from a served robot")
     p.add_argument("--robot", default="127.0.0.1:5555", help="server address host:port")
     p.add_argument("--token", default=None, help="shared secret (default $IMLE_ROBOT_TOKEN)")
+    p.add_argument("--server-key", default=None, metavar="FILE",
+                   help="the server's CURVE public key (server.key) where it serves --curve")
     p.add_argument("--teleop", choices=["mouse", "expert"], default="mouse",
                    help="mouse: a person in a pygame window; expert: the sim's scripted expert")
     p.add_argument("-n", type=int, default=20, help="episodes to keep")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import gymnasium as gym
@@ -34,7 +35,9 @@ class RealRobotEnv(gym.Env):
     ## Arguments
     ``address`` (``host:port``, default ``127.0.0.1:5555``), ``token`` (default
     ``$IMLE_ROBOT_TOKEN``), ``timeout_s`` (every wait's limit, default 5),
-    ``render_mode`` (``"rgb_array"``: frames from the driver's ``render``).
+    ``render_mode`` (``"rgb_array"``: frames from the driver's ``render``),
+    ``server_key`` (the server's CURVE public key file, ``server.key``, where it was
+    started with ``--curve``: the link is then encrypted; :mod:`imle_gym.real.curve`).
 
     Errors: :class:`~imle_gym.real.client.RobotConnectionError` when the server does not
     answer in time, :class:`~imle_gym.real.client.RobotRefused` with a ``code`` (``auth``,
@@ -47,11 +50,12 @@ class RealRobotEnv(gym.Env):
 
     def __init__(self, address: str = f"127.0.0.1:{protocol.DEFAULT_PORT}",
                  token: str | None = None, timeout_s: float = 5.0,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None,
+                 server_key: str | os.PathLike | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise InvalidInput(f"unknown render_mode {render_mode!r}; choose 'rgb_array' or None")
         self.render_mode = render_mode
-        self.client = RobotClient(address, token, timeout_s)
+        self.client = RobotClient(address, token, timeout_s, server_key=server_key)
         try:
             welcome = self.client.request("hello").fields
         except Exception:

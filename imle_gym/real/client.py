@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import secrets
 import time
 import weakref
@@ -9,6 +10,7 @@ import weakref
 import zmq
 
 from imle_gym.real import protocol
+from imle_gym.real.curve import secure_client
 from imle_gym.real.server import PLAIN_ERROR
 
 
@@ -32,8 +34,10 @@ class RobotClient:
     (replies also carry the nonce of their request, which is checked).
     """
 
-    def __init__(self, address: str, token: str | None = None, timeout_s: float = 5.0) -> None:
+    def __init__(self, address: str, token: str | None = None, timeout_s: float = 5.0,
+                 server_key: str | os.PathLike | bytes | None = None) -> None:
         self.endpoint = protocol.parse_address(address)
+        self.server_key = server_key  # CURVE: the server's public key (imle_gym.real.curve)
         self._token = protocol.resolve_token(token)
         self.timeout_s = float(timeout_s)
         self._ctx = zmq.Context()
@@ -49,6 +53,8 @@ class RobotClient:
             self._sock.close(0)
         self._sock = self._ctx.socket(zmq.DEALER)
         self._sock.setsockopt(zmq.LINGER, 0)
+        if self.server_key is not None:
+            secure_client(self._sock, self.server_key)
         self._sock.connect(self.endpoint)
 
     def request(self, kind: str, fields: dict | None = None,
@@ -64,7 +70,8 @@ class RobotClient:
                 raise RobotConnectionError(
                     f"no reply from the robot server at {self.endpoint} within "
                     f"{self.timeout_s:g} s: is `imle serve` running there, and is the "
-                    "address right?")
+                    "address right? (A server started with --curve answers only clients "
+                    "given its public key: server_key=..., --server-key.)")
             reply = self._sock.recv_multipart()
             if reply and reply[0] == PLAIN_ERROR:  # unauthenticated: only ever an error
                 code = reply[1].decode(errors="replace") if len(reply) == 3 else "malformed"

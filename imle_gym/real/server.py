@@ -21,6 +21,7 @@ Two timings:
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 import weakref
@@ -31,6 +32,7 @@ import numpy as np
 import zmq
 
 from imle_gym.real import protocol
+from imle_gym.real.curve import secure_server
 from imle_gym.real.driver import RobotDriver
 from imle_gym.real.safety import SafetyLimits, UnsafeAction
 from imle_gym.spaces_json import space_to_dict
@@ -80,12 +82,15 @@ class RobotServer:
     :param lease_s: give control up when the controller is silent for this long, so
         another client may take over.
     :param max_relative_target: cap on the change of each action value per step.
+    :param curve: encrypt the link with this CURVE key pair (a ``server.key_secret``
+        file or its folder, made by ``imle curve-keys``; :mod:`~imle_gym.real.curve`).
     """
 
     def __init__(self, driver: RobotDriver, bind: str = f"127.0.0.1:{protocol.DEFAULT_PORT}",
                  token: str | None = None, lockstep: bool = False, watchdog_s: float = 0.5,
                  lease_s: float = 10.0, max_relative_target: float | None = None,
-                 max_message_bytes: int = protocol.MAX_MESSAGE_BYTES) -> None:
+                 max_message_bytes: int = protocol.MAX_MESSAGE_BYTES,
+                 curve: str | os.PathLike | None = None) -> None:
         self.driver = driver
         self.endpoint = protocol.parse_address(bind)
         self._token = protocol.resolve_token(token)
@@ -104,6 +109,9 @@ class RobotServer:
         self._sock = self._ctx.socket(zmq.ROUTER)
         self._sock.setsockopt(zmq.MAXMSGSIZE, max_message_bytes)
         self._sock.setsockopt(zmq.LINGER, 0)
+        self.encrypted = curve is not None
+        if self.encrypted:
+            secure_server(self._sock, curve)
         if self.endpoint.endswith(":0"):
             port = self._sock.bind_to_random_port(self.endpoint[:-2])
             self.endpoint = f"{self.endpoint[:-2]}:{port}"

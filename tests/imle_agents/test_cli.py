@@ -63,7 +63,7 @@ def test_help_names_every_command_and_every_bench_suite(capsys):
         assert verb in description
     assert set(commands) == {"demo", "train", "eval", "export", "finetune", "bench", "collect",
                              "serve", "record", "info", "replay", "import-demos",
-                             "export-demos", "render-obs"}
+                             "export-demos", "render-obs", "curve-keys"}
     help_text = "".join(commands["bench"].format_help().split())  # wrapped at hyphens
     for script in Path(bench.__path__[0]).glob("*.py"):
         if script.stem not in {*bench.HELPERS, "__init__"}:

@@ -14,6 +14,7 @@ import zmq
 
 import imle_gym
 from imle_gym.envs.real_robot import RealRobotEnv
+from imle_gym.errors import InvalidInput
 from imle_gym.real import (
     RobotConnectionError,
     RobotRefused,
@@ -464,6 +465,73 @@ def test_record_command_writes_a_demo_file_from_a_sim(serve, tmp_path, capsys):
               "-n", "1", "--yes", "-o", str(out)])
     assert len(demos.load(out)) == 1
     connect(server).close()  # the refused run left the robot free
+
+
+def connect_and_step(address: str, server_key) -> None:
+    env = RealRobotEnv(address, token=TOKEN, server_key=server_key)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+
+
+def relayed_bytes(endpoint: str, use) -> bytes:
+    """Run ``use(relay_address)`` through a TCP relay to ``endpoint``; every byte that
+    crossed it, both ways."""
+    import threading
+
+    host, port = endpoint.rsplit("//", 1)[-1].rsplit(":", 1)
+    listener = socket.create_server(("127.0.0.1", 0))
+    seen: list[bytes] = []
+
+    def pump(src, dst):
+        try:
+            while chunk := src.recv(65536):
+                seen.append(chunk)
+                dst.sendall(chunk)
+        except OSError:
+            pass
+        finally:
+            dst.close()
+
+    def accept():
+        client, _ = listener.accept()
+        upstream = socket.create_connection((host, int(port)))
+        for a, b in ((client, upstream), (upstream, client)):
+            threading.Thread(target=pump, args=(a, b), daemon=True).start()
+
+    threading.Thread(target=accept, daemon=True).start()
+    use(f"127.0.0.1:{listener.getsockname()[1]}")
+    listener.close()
+    return b"".join(seen)
+
+
+def test_a_curve_server_talks_only_to_clients_given_its_key(serve, tmp_path, capsys):
+    from imle_agents.cli import main
+    from imle_gym.real.client import RobotConnectionError
+
+    main(["curve-keys", str(tmp_path / "keys")])
+    assert "server.key_secret" in capsys.readouterr().out
+    secret = tmp_path / "keys" / "server.key_secret"
+    assert secret.stat().st_mode & 0o077 == 0  # the secret half is its owner's alone
+    with pytest.raises(SystemExit):  # keys are never replaced silently
+        main(["curve-keys", str(tmp_path / "keys")])
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+    server = serve(curve=tmp_path / "keys")
+    assert server.encrypted
+    env = connect(server, server_key=tmp_path / "keys" / "server.key")
+    obs, _ = env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+    # What travels: a relay between client and server records the bytes. In the clear the
+    # messages' JSON headers are on the wire; with CURVE they are not.
+    for key, plain in ((tmp_path / "keys" / "server.key", False), (None, True)):
+        target = server if key else serve()
+        wire = relayed_bytes(target.endpoint, lambda address, k=key: connect_and_step(address, k))
+        assert (b'"kind"' in wire) == plain and len(wire) > 1000
+    with pytest.raises(RobotConnectionError, match="--curve answers only clients"):
+        connect(server, timeout_s=1.0)  # no key: the handshake never completes
+    with pytest.raises(InvalidInput, match="imle curve-keys"):
+        connect(server, server_key=tmp_path / "nowhere.key")
 
 
 def test_random_frames_and_mutated_messages_are_each_refused_with_a_code(serve):
