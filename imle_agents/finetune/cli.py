@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def add_parser(sub) -> None:
@@ -52,13 +53,25 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from imle_agents.finetune.latent import metric_of
-    from imle_agents.finetune.progress import chosen
     from imle_agents.finetune.steered import CODEBOOK_METHODS
     from imle_agents.finetune.train import finetune
 
     algo = args.algo or ("dqn" if args.method in CODEBOOK_METHODS else "sac")
-    log = finetune(args.checkpoint, args.out, method=args.method, algo=algo,
+    from imle_agents.train_cli import terminate_as_interrupt
+
+    try:
+        with terminate_as_interrupt():  # kill (SIGTERM) keeps the run as Ctrl-C does
+            log = _finetune(args, algo, finetune)
+    except KeyboardInterrupt:
+        again = " ".join(a for a in args.argv if a != "--resume")
+        print(f"\ninterrupted: {args.out} keeps the run up to its last evaluation (model, "
+              f"replay buffer, curve); go on with: imle {again} --resume", file=sys.stderr)
+        raise SystemExit(130) from None
+    report(args, log)
+
+
+def _finetune(args: argparse.Namespace, algo: str, finetune) -> dict:
+    return finetune(args.checkpoint, args.out, method=args.method, algo=algo,
                    env_steps=args.env_steps, n_envs=args.n_envs, eval_freq=args.eval_freq,
                    eval_episodes=args.eval_episodes, seed=args.seed,
                    latent_bound=args.latent_bound, reward=args.reward, gamma=args.gamma,
@@ -67,6 +80,13 @@ def run(args: argparse.Namespace) -> None:
                    codebook_seed=args.codebook_seed, n_step=args.n_step,
                    eval_deterministic=not args.eval_stochastic,
                    resume=args.resume)
+
+
+def report(args: argparse.Namespace, log: dict) -> None:
+    """The run's last line: behaviour cloning against the chosen checkpoint."""
+    from imle_agents.finetune.latent import metric_of
+    from imle_agents.finetune.progress import chosen
+
     metric = metric_of(log)
     best = chosen(log)
     how = "deterministic" if log.get("eval_deterministic", True) else "stochastic"

@@ -153,6 +153,7 @@ def render_into_file(path: str | os.PathLike, obs_type: str = "pixels_agent_pos"
         kwargs["cameras"] = list(cameras)
     env = env_from_meta(meta, **kwargs)
     partial = target.with_name(target.name + ".partial")
+    target.parent.mkdir(parents=True, exist_ok=True)  # -o results/pixels/x.hdf5 from scratch
     try:
         shutil.copyfile(src, partial)
         with h5py.File(partial, "r+") as f:

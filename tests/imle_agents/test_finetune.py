@@ -478,3 +478,24 @@ def test_best_zip_is_chosen_on_the_validation_seeds_not_the_test_seeds():
     old = {"metric": "score", "points": [{"env_steps": 100, "score": 0.3},
                                          {"env_steps": 200, "score": 0.5}]}
     assert chosen(old)["env_steps"] == 200  # a run from before validation: its best test
+
+
+def test_ctrl_c_in_finetune_is_one_line_naming_the_resume(tmp_path, monkeypatch, capsys):
+    from imle_agents.cli import main
+    from imle_agents.finetune.progress import EvalEveryEnvSteps
+
+    write = EvalEveryEnvSteps.write
+
+    def interrupted_after_writing(self):
+        write(self)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(EvalEveryEnvSteps, "write", interrupted_after_writing)
+    args = ["finetune", str(CKPT), "--out", str(tmp_path / "ft"), "--env-steps", "400",
+            "--eval-freq", "200", "--eval-episodes", "1", "--warm-start", "10"]
+    with pytest.raises(SystemExit) as stop:
+        main(args)
+    err = capsys.readouterr().err
+    assert stop.value.code == 130 and "Traceback" not in err
+    assert f"go on with: imle {' '.join(args)} --resume" in err
+    assert (tmp_path / "ft" / "last_model.zip").exists()
