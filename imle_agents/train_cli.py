@@ -20,14 +20,15 @@ from pathlib import Path
 
 
 def add_parser(sub, parse_kwargs) -> None:
-    p = sub.add_parser("train", help="train an agent on a demo file")
-    p.add_argument("--env", default=None, help="env id (default: the one the demos name)")
+    p = sub.add_parser("train", help="train an agent on a demo file",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--env", default=None, help="env id (None: the one the demos name)")
     p.add_argument("--demos", required=True)
-    p.add_argument("--agent", default="imle", help="imle (default), diffusion, flow")
+    p.add_argument("--agent", default="imle", help="imle, diffusion or flow")
     p.add_argument("--policy", default=None, help="MlpPolicy | CnnPolicy | MultiInputPolicy")
     p.add_argument("--obs-type", default=None, help="train on these observations "
                    "(pixels, pixels_agent_pos): stored ones (imle render-obs), else "
-                   "re-rendered from the file's states (default: the file's own)")
+                   "re-rendered from the file's states (None: the file's own)")
     p.add_argument("--steps", type=int, default=None, help="gradient steps")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
@@ -42,7 +43,7 @@ def add_parser(sub, parse_kwargs) -> None:
                    "--steps is then the total to reach (the checkpoint's steps count)")
     p.add_argument("--save-every", type=float, default=10.0, metavar="MINUTES",
                    help="also save OUT/agent.zip every MINUTES of training, so that a "
-                   "killed run loses at most that (0: only at the end; default 10)")
+                   "killed run loses at most that (0: only at the end)")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--log-interval", type=int, default=100)
     p.add_argument("--nproc", type=int, default=1,
