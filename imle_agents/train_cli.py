@@ -78,16 +78,9 @@ def check_budget(args: argparse.Namespace) -> None:
 
 def torchrun_command(argv: list[str], nproc: int) -> list[str]:
     """The command that runs ``imle <argv>`` (without ``--nproc``) under torchrun."""
-    rest, skip = [], False
-    for arg in argv:
-        if skip:
-            skip = False
-        elif arg == "--nproc":
-            skip = True
-        elif not arg.startswith("--nproc="):
-            rest.append(arg)
     return [sys.executable, "-m", "torch.distributed.run", "--standalone",
-            f"--nproc_per_node={nproc}", "-m", "imle_agents.cli", *rest]
+            f"--nproc_per_node={nproc}", "-m", "imle_agents.cli",
+            *without_flag(argv, "--nproc")]
 
 
 def pixel_demos(ds, path, obs_type: str):
@@ -189,8 +182,8 @@ def finish(agent, out: Path, checkpoint: Path) -> None:
         plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
 
 
-def with_flag(argv: list[str], flag: str, value: str) -> list[str]:
-    """``argv`` with ``flag value`` in place of any earlier value of that flag."""
+def without_flag(argv: list[str], flag: str) -> list[str]:
+    """``argv`` without ``flag`` and its value (``--flag V`` or ``--flag=V``)."""
     rest, skip = [], False
     for arg in argv:
         if skip:
@@ -199,7 +192,12 @@ def with_flag(argv: list[str], flag: str, value: str) -> list[str]:
             skip = True
         elif not arg.startswith(flag + "="):
             rest.append(arg)
-    return [*rest, flag, value]
+    return rest
+
+
+def with_flag(argv: list[str], flag: str, value: str) -> list[str]:
+    """``argv`` with ``flag value`` in place of any earlier value of that flag."""
+    return [*without_flag(argv, flag), flag, value]
 
 
 def periodic_saver(checkpoint: Path, minutes: float):

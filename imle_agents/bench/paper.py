@@ -42,6 +42,7 @@ from imle_agents.bench.paper_table import PAPER, summarise
 from imle_agents.bench.wallclock import make_agent, train, write_json
 from imle_agents.common.callbacks import TimedEvalCallback
 from imle_agents.evaluation import evaluate
+from imle_agents.train_cli import terminate_as_interrupt
 from imle_gym import demos as demo_store
 from imle_gym.demos.dataset import DemoDataset
 from imle_gym.demos.shipped import NOT_SHIPPED, SHIPPED, shipped_demos
@@ -239,6 +240,38 @@ def run(task: str, regime: str, method: str, seed: int, demos: DemoDataset, budg
     return record
 
 
+def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: Grid,
+             settings: dict, folder: Path, device: str, skipped: list[str]) -> None:
+    """Every run of the chosen part of the grid not saved yet, one after another; a task
+    that cannot run here is added to ``skipped`` with why."""
+    for task in tasks:
+        why = missing_package(task)
+        try:
+            path = None if why else task_demos(task, user_files)
+        except InputError as err:
+            why = f"{task}: {err}"
+        if why:
+            print(f"skipping {why}")
+            skipped.append(why)
+            continue
+        budget = {"steps": steps[task]} if steps else {"minutes": minutes[task]}
+        grid.check_task(task, {**budget, "demos": path.name})
+        demos = demo_store.load(path)
+        for regime in regimes:
+            subset = regime_demos(demos, regime)
+            for method in methods:
+                for seed in seeds:
+                    out = folder / f"{run_name(task, regime, method, seed)}.json"
+                    if out.exists():
+                        continue
+                    write_json(out, run(task, regime, method, seed, subset, budget,
+                                        settings, folder, device))
+                    # The trained agent stays beside its run (imle eval, imle finetune).
+                    part = folder / "partial" / out.stem
+                    part.with_suffix(".zip").replace(out.with_suffix(".zip"))
+                    part.with_suffix(".json").unlink()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default=",".join(TASKS), help=", ".join(TASKS))
@@ -293,32 +326,9 @@ def main() -> None:
     grid.open(args.resume)
     skipped = []
     try:
-        for task in tasks:
-            why = missing_package(task)
-            try:
-                path = None if why else task_demos(task, user_files)
-            except InputError as err:
-                why = f"{task}: {err}"
-            if why:
-                print(f"skipping {why}")
-                skipped.append(why)
-                continue
-            budget = {"steps": steps[task]} if steps else {"minutes": minutes[task]}
-            grid.check_task(task, {**budget, "demos": path.name})
-            demos = demo_store.load(path)
-            for regime in regimes:
-                subset = regime_demos(demos, regime)
-                for method in methods:
-                    for seed in seeds:
-                        out = folder / f"{run_name(task, regime, method, seed)}.json"
-                        if out.exists():
-                            continue
-                        write_json(out, run(task, regime, method, seed, subset, budget,
-                                            settings, folder, args.device))
-                        # The trained agent stays beside its run (imle eval, imle finetune).
-                        part = folder / "partial" / out.stem
-                        part.with_suffix(".zip").replace(out.with_suffix(".zip"))
-                        part.with_suffix(".json").unlink()
+        with terminate_as_interrupt():  # kill keeps what Ctrl-C keeps
+            run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid,
+                     settings, folder, args.device, skipped)
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished runs are kept in {folder}; the run in progress "
               "goes on from its last evaluation when you run the same command with "
