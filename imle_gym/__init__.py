@@ -16,6 +16,7 @@ import gymnasium as gym
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (read at its import)
 
+from imle_gym.robomimic_tasks import ROBOMIMIC_DEFAULTS  # noqa: E402
 from imle_gym.robomimic_tasks import TASKS as ROBOMIMIC_TASKS  # noqa: E402
 
 __version__ = "0.1.0"
@@ -30,6 +31,18 @@ ENVS: dict[str, tuple[str, int | None, str, dict]] = {
     "imle/RealRobot-v0": ("imle_gym.envs.real_robot:RealRobotEnv", None, "real", {}),
     **{task.env_id: ("imle_gym.envs.robomimic.env:RobomimicEnv", task.horizon, "robomimic",
                      {"task": task.robosuite_name}) for task in ROBOMIMIC_TASKS.values()},
+}
+
+
+#: Control rate (Hz) of each simulated env, the same as its ``metadata["render_fps"]``
+#: (tests/imle_gym/test_registration.py checks it), so that a demo file's rate is known
+#: without building its env (whose extra may not be installed): LeRobot export, timing.
+CONTROL_HZ: dict[str, float] = {
+    "imle/PushT-v0": 10.0,
+    "imle/UR3BlockPush-v0": 10.0,
+    "imle/Kitchen-v0": 12.0,
+    **{task.env_id: float(ROBOMIMIC_DEFAULTS["control_freq"])
+       for task in ROBOMIMIC_TASKS.values()},
 }
 
 

@@ -29,6 +29,7 @@ SHRINK_PY = {"n_steps": "3", "n_episodes": "2"}
 #: Commands that do not run in the test, by how they start, and why.
 SKIPPED = {
     "python3 -m venv": "the install commands: CI runs them, each in a venv of its own",
+    "python3.12 -m venv": "the LeRobot venv's install and tests: CI runs it as written",
     "pip install": "installs: CI's venvs have every extra the tests need",
     "export ": "shell state for the robot commands below, which are skipped",
     "imle serve": "a server left running in the background (tests/imle_gym/"

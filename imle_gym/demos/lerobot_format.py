@@ -18,10 +18,14 @@ LeRobot's v3.0 folder, as its ``lerobot.datasets`` code writes it::
     videos/<key>/chunk-000/file-000.mp4
                               the frames of many episodes, one after another (AV1 by default)
 
-Feature names map to our observation keys (and back): ``observation.state`` is ``state``,
-or ``agent_pos`` beside images (our ``pixels_agent_pos`` envs); ``observation.image`` is
-``pixels``; ``observation.images.<cam>`` is ``<cam>``; any other ``observation.<x>`` is
-``<x>``. ``action`` is the actions, ``next.reward`` / ``next.done`` the rewards and dones.
+Feature names map to our observation keys (and back), in LeRobot's own conventions:
+``observation.state`` is ``state``, or ``agent_pos`` beside images or beside an
+``observation.environment_state`` (LeRobot's Push-T layouts, our ``pixels_agent_pos`` and
+``environment_state_agent_pos``); ``observation.image`` is ``pixels``;
+``observation.images.<cam>`` is ``<cam>``; any other ``observation.<x>`` is ``<x>``.
+``action`` is the actions, ``next.reward`` / ``next.done`` the rewards and dones,
+``imle.states`` our simulator states; info.json's ``imle`` block keeps our env, its
+kwargs, the key names and the train/valid masks, so that our own export comes back whole.
 Reading uses pyarrow (extra ``lerobot-format``) and :mod:`imle_gym.demos.video`.
 """
 
@@ -69,10 +73,21 @@ def require_pyarrow():
 
 
 # -- names ----------------------------------------------------------------------------
-def our_key(feature: str, has_images: bool) -> str | None:
-    """Our observation key for a LeRobot feature name (None: not an observation)."""
+#: The feature holding our simulator states (``Episode.states``, for replay). Not an
+#: ``observation.*``, so LeRobot's policies never take it as an input.
+STATES_FEATURE = "imle.states"
+#: info.json's block of what LeRobot has no field for: our env, keys and masks.
+IMLE_INFO = "imle"
+
+
+def our_key(feature: str, has_images: bool, features=()) -> str | None:
+    """Our observation key for a LeRobot feature name (None: not an observation).
+
+    ``observation.state`` is the robot's own state: ``agent_pos`` beside images or an
+    ``observation.environment_state`` (LeRobot's Push-T layouts), else ``state``."""
     if feature == "observation.state":
-        return "agent_pos" if has_images else "state"
+        beside = has_images or "observation.environment_state" in features
+        return "agent_pos" if beside else "state"
     if feature == "observation.image":
         return "pixels"
     if feature.startswith("observation.images."):
@@ -82,12 +97,16 @@ def our_key(feature: str, has_images: bool) -> str | None:
     return None
 
 
-def lerobot_feature(key: str, is_image: bool) -> str:
-    """The LeRobot feature name for one of our observation keys (inverse of our_key)."""
+def lerobot_feature(key: str, is_image: bool, keys=()) -> str:
+    """The LeRobot feature name for one of our observation keys (inverse of our_key):
+    ``agent_pos`` is ``observation.state``, and so is ``state`` unless ``agent_pos`` is
+    exported too (then ``state`` is ``observation.environment_state``)."""
     if is_image:
         return "observation.image" if key == "pixels" else f"observation.images.{key}"
-    if key in ("state", "agent_pos"):
+    if key == "agent_pos" or (key == "state" and "agent_pos" not in keys):
         return "observation.state"
+    if key == "state":
+        return "observation.environment_state"
     return f"observation.{key}"
 
 
@@ -107,8 +126,9 @@ def read_info(root: Path) -> dict[str, Any]:
     if not version.startswith("v3."):
         raise LeRobotFormatError(
             f"{root} is a LeRobot {version} dataset; this reader takes {VERSION} "
-            "(convert it with lerobot's own script: python -m "
-            "lerobot.datasets.v30.convert_dataset_v21_to_v30 --repo-id=...)")
+            "(convert it with lerobot's own script, lerobot 0.7: python -m "
+            "lerobot.scripts.convert_dataset_v21_to_v30 --repo-id=local/NAME "
+            f"--root={root} --push-to-hub=false)")
     for key in ("fps", "features"):
         if key not in info:
             raise LeRobotFormatError(f"{path} has no {key!r}")
@@ -154,7 +174,9 @@ def read_lerobot(root: str | os.PathLike) -> tuple[list[Episode], dict[str, Any]
     if "action" not in features:
         raise LeRobotFormatError(f"{root}: meta/info.json lists no 'action' feature")
     images = [k for k, f in features.items() if f.get("dtype") in ("video", "image")]
-    obs_features = {k: our_key(k, bool(images)) for k in features if our_key(k, bool(images))}
+    obs_features = {k: our_key(k, bool(images), features) for k in features
+                    if our_key(k, bool(images), features)}
+    obs_features.update((info.get(IMLE_INFO) or {}).get("obs_keys") or {})
     if not obs_features:
         raise LeRobotFormatError(f"{root}: no observation.* feature in meta/info.json")
     data_template = info.get("data_path", DATA_PATH)
@@ -191,13 +213,16 @@ def read_lerobot(root: str | os.PathLike) -> tuple[list[Episode], dict[str, Any]
                    if "next.reward" in table.column_names else None)
         dones = (_column(table, "next.done", where)[rows].astype(np.uint8).reshape(-1)
                  if "next.done" in table.column_names else None)
+        states = (_column(table, STATES_FEATURE, where)[rows].astype(np.float64)
+                  if STATES_FEATURE in table.column_names else None)
         attrs: dict[str, Any] = {"lerobot_episode_index": index}
         tasks = meta.get("tasks") or []
         if tasks:
             attrs["task"] = str(tasks[0])
         if "next.success" in table.column_names:
             attrs["success"] = bool(_column(table, "next.success", where)[rows].any())
-        episode = Episode(actions, obs, rewards, dones, attrs=attrs, name=f"demo_{index}")
+        episode = Episode(actions, obs, rewards, dones, states=states, attrs=attrs,
+                          name=f"demo_{index}")
         try:
             episode.check(where=where)
         except ValueError as err:
@@ -249,14 +274,66 @@ def import_lerobot(root: str | os.PathLike, out: str | os.PathLike, env_id: str 
                    env_kwargs: dict[str, Any] | None = None, overwrite: bool = False) -> Path:
     """Convert the LeRobot dataset at ``root`` to a demo file at ``out`` (atomically).
 
-    ``env_id`` / ``env_kwargs`` name the env the demos belong to (for evaluation); LeRobot
-    files name none of ours. The fps and robot type are kept as file attributes."""
+    ``env_id`` / ``env_kwargs`` name the env the demos belong to (for evaluation). Left
+    out, they come from the dataset: the env our export wrote (info.json's ``imle``
+    block), else ``robot_type`` where it names one of our envs. Without ``obs_type`` in
+    ``env_kwargs``, the env's observation type whose keys and shapes match the data is
+    chosen (LeRobot's keypoint Push-T is ``environment_state_agent_pos``). The fps, robot
+    type, states and train/valid masks are kept."""
     from imle_gym.demos.store import save
 
     out = Path(out)
     refuse_to_overwrite(out, overwrite)
     episodes, info = read_lerobot(root)
+    ours = info.get(IMLE_INFO) or {}
+    if env_id is None:
+        env_id = ours.get("env_id") or _our_env(info.get("robot_type"))
+        if env_kwargs is None and env_id == ours.get("env_id"):
+            env_kwargs = ours.get("env_kwargs")
+    env_kwargs = dict(env_kwargs or {})
+    if env_id and "obs_type" not in env_kwargs:
+        obs_type = matching_obs_type(env_id, episodes[0].obs)
+        if obs_type:
+            env_kwargs["obs_type"] = obs_type
     attrs = {"fps": float(info["fps"]), "source": f"LeRobot {info['codebase_version']}: {root}"}
     if info.get("robot_type"):
         attrs["robot_type"] = str(info["robot_type"])
-    return save(out, episodes, env_id, env_kwargs or {}, overwrite=overwrite, attrs=attrs)
+    names = {e.attrs["lerobot_episode_index"]: f"demo_{i}"  # the names save() gives
+             for i, e in enumerate(episodes)}
+    masks = {key: [names[i] for i in indices if i in names]
+             for key, indices in (ours.get("masks") or {}).items()}
+    return save(out, episodes, env_id, env_kwargs, overwrite=overwrite, attrs=attrs,
+                masks=masks or None)
+
+
+def _our_env(robot_type: str | None) -> str | None:
+    from imle_gym import ENVS
+
+    return robot_type if robot_type in ENVS else None
+
+
+def matching_obs_type(env_id: str, obs: dict[str, np.ndarray]) -> str | None:
+    """The ``obs_type`` of ``env_id`` whose observation keys and shapes are those of
+    ``obs`` (None: no env module lists its types, or none matches, or the env's extra is
+    missing here)."""
+    import importlib
+
+    import gymnasium as gym
+
+    try:
+        module = importlib.import_module(gym.spec(env_id).entry_point.split(":")[0])
+    except (ImportError, gym.error.Error):
+        return None
+    shapes = {k: v.shape[1:] for k, v in obs.items()}
+    for obs_type in getattr(module, "OBS_TYPES", ()):
+        try:
+            env = gym.make(env_id, obs_type=obs_type)
+        except Exception:  # noqa: BLE001 - a type this env cannot build here
+            continue
+        space = env.observation_space
+        env.close()
+        theirs = ({k: s.shape for k, s in space.spaces.items()} if hasattr(space, "spaces")
+                  else {"state": space.shape})
+        if theirs == shapes:
+            return obs_type
+    return None

@@ -17,12 +17,15 @@ from typing import Any
 
 import numpy as np
 
+from imle_gym import CONTROL_HZ
 from imle_gym.demos import video
 from imle_gym.demos.lerobot_format import (
     DATA_PATH,
     EPISODES_PATH,
+    IMLE_INFO,
     INDEX_FEATURES,
     QUANTILES,
+    STATES_FEATURE,
     VERSION,
     VIDEO_PATH,
     LeRobotFormatError,
@@ -60,8 +63,8 @@ def _pandas_index_metadata(index: str, columns: dict[str, str]) -> bytes:
         "pandas_version": "2.2.0"}).encode()
 
 
-def _vector_column(pa, values: np.ndarray):
-    values = np.asarray(values, np.float32)
+def _vector_column(pa, values: np.ndarray, dtype=np.float32):
+    values = np.asarray(values, dtype)
     if values.ndim == 1 or values.shape[1] == 1:
         return pa.array(values.reshape(-1))
     return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1])
@@ -78,7 +81,7 @@ def write_dataset(root: Path, ds, keys: list[str], fps: float, task: str,
                                  f"{sorted(first.obs)}")
     images = [k for k in keys if first.obs[k].ndim == 4]
     vectors = [k for k in keys if k not in images]
-    names = {k: lerobot_feature(k, k in images) for k in keys}
+    names = {k: lerobot_feature(k, k in images, keys) for k in keys}
     if len(set(names.values())) != len(names):
         raise LeRobotFormatError(f"observation keys {keys} map to the same LeRobot feature "
                                  f"({names}); pass fewer obs_keys")
@@ -94,8 +97,13 @@ def write_dataset(root: Path, ds, keys: list[str], fps: float, task: str,
         features["next.reward"] = {"dtype": "float32", "shape": [1], "names": None}
     if has_dones:
         features["next.done"] = {"dtype": "bool", "shape": [1], "names": None}
+    has_states = all(e.states is not None for e in episodes)
+    if has_states:
+        features[STATES_FEATURE] = {"dtype": "float64",  # exact, for replay
+                                    "shape": [int(first.states.shape[1])], "names": None}
 
     lengths = np.array([len(e) for e in episodes])
+    position = {e.name: i for i, e in enumerate(episodes)}  # demo name -> episode_index
     starts = np.r_[0, np.cumsum(lengths)[:-1]]
     frame_index = np.concatenate([np.arange(n) for n in lengths])
     columns = {"action": _vector_column(pa, np.concatenate([e.actions for e in episodes]))}
@@ -106,6 +114,9 @@ def write_dataset(root: Path, ds, keys: list[str], fps: float, task: str,
                                           .astype(np.float32))
     if has_dones:
         columns["next.done"] = pa.array(np.concatenate([e.dones for e in episodes]).astype(bool))
+    if has_states:
+        columns[STATES_FEATURE] = _vector_column(
+            pa, np.concatenate([e.states for e in episodes]), np.float64)
     index_values = {
         "timestamp": (frame_index / fps).astype(np.float32), "frame_index": frame_index,
         "episode_index": np.repeat(np.arange(len(episodes)), lengths),
@@ -144,6 +155,8 @@ def write_dataset(root: Path, ds, keys: list[str], fps: float, task: str,
             return np.concatenate([e.rewards for e in episode_list])
         if feature == "next.done":
             return np.concatenate([e.dones for e in episode_list])
+        if feature == STATES_FEATURE:
+            return np.concatenate([e.states for e in episode_list])
         raise KeyError(feature)
 
     stat_features = [f for f in features if f not in INDEX_FEATURES]
@@ -169,7 +182,11 @@ def write_dataset(root: Path, ds, keys: list[str], fps: float, task: str,
         "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
         "fps": int(round(fps)) if float(fps).is_integer() else fps,
         "splits": {"train": f"0:{len(episodes)}"}, "data_path": DATA_PATH,
-        "video_path": VIDEO_PATH if images else None, "features": features}
+        "video_path": VIDEO_PATH if images else None, "features": features,
+        IMLE_INFO: {"env_id": ds.env_id, "env_kwargs": ds.env_kwargs,
+                    "obs_keys": {name: key for key, name in names.items()},
+                    "masks": {key: [position[n] for n in members if n in position]
+                              for key, members in ds.masks.items()}}}
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
 
 
@@ -201,10 +218,14 @@ def export_lerobot(demo_file: str | os.PathLike, out: str | os.PathLike,
 
 
 def _default_export_keys(obs: dict[str, np.ndarray]) -> list[str]:
-    """Images, and ``state`` (or ``agent_pos``) where there is one, else every vector."""
+    """As LeRobot's datasets: images and the robot's own ``agent_pos`` where there are
+    images (a simulator's full ``state`` beside them would hand a pixel policy the
+    answer; name it in ``obs_keys`` to export it too), else ``state`` (or ``agent_pos``),
+    else every vector."""
     images = [k for k, v in obs.items() if v.ndim == 4]
     vectors = [k for k, v in obs.items() if v.ndim == 2]
-    chosen = [k for k in ("state", "agent_pos") if k in vectors][:1] or sorted(vectors)
+    order = ("agent_pos", "state") if images else ("state", "agent_pos")
+    chosen = [k for k in order if k in vectors][:1] or sorted(vectors)
     return sorted(images) + chosen
 
 
@@ -212,6 +233,8 @@ def _fps_of(ds) -> float:
     attrs = read_attrs(ds.path)
     if "fps" in attrs:
         return float(attrs["fps"])
+    if ds.env_id in CONTROL_HZ:  # our envs' rates are known without building the env
+        return CONTROL_HZ[ds.env_id]
     try:
         env = ds.make_env()
     except Exception as err:  # the env may not install here; the user can say the rate

@@ -28,6 +28,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from imle_gym import CONTROL_HZ
 from imle_gym.demos import robomimic_layout
 from imle_gym.demos.env_meta import GYM_TYPE
 from imle_gym.demos.episode import Episode
@@ -78,7 +79,10 @@ class DemoWriter:
         else:
             env_args = {"env_name": env_id, "type": env_type, "env_kwargs": env_kwargs or {}}
         self._data.attrs["env_args"] = json.dumps(env_args)
-        for key, value in (attrs or {}).items():
+        attrs = dict(attrs or {})
+        if "fps" not in attrs and env_id in CONTROL_HZ:  # the rate travels with the demos
+            attrs["fps"] = CONTROL_HZ[env_id]
+        for key, value in attrs.items():
             self._data.attrs[key] = value
         self._total = 0
         self._names: list[str] = []

@@ -252,3 +252,158 @@ def test_a_dataset_written_by_lerobots_own_writer_imports(tmp_path):
         for t in range(n):
             expected[t, 8:16, (2 * t) % 24:(2 * t) % 24 + 8] = (250, 250, 40)
         assert np.abs(episode.obs["top"].astype(int) - expected).mean() < 4
+
+
+# -- LeRobot's conventions, both ways (the five cases of issue 32) ---------------------
+def test_our_envs_export_without_building_the_env(tmp_path, monkeypatch):
+    """A UR3 file exports where the mujoco extra is missing: the rate is ours to know."""
+    import gymnasium as gym
+    import h5py
+
+    rng = np.random.default_rng(0)
+    episodes = [demos.Episode(rng.normal(size=(5, 2)).astype(np.float32),
+                              {"state": rng.normal(size=(5, 6)).astype(np.float32)})]
+    src = demos.save(tmp_path / "ur3.hdf5", episodes, "imle/UR3BlockPush-v0")
+    with h5py.File(src, "a") as f:  # as the shipped files, written before the attribute
+        del f["data"].attrs["fps"]
+
+    def no_env(*args, **kwargs):
+        raise ImportError("mujoco is not installed")
+
+    monkeypatch.setattr(gym, "make", no_env)
+    out = lerobot_writer.export_lerobot(src, tmp_path / "lr")
+    assert json.loads((out / "meta/info.json").read_text())["fps"] == 10
+
+
+def test_new_demo_files_carry_their_control_rate(tmp_path):
+    rng = np.random.default_rng(0)
+    episodes = [demos.Episode(rng.normal(size=(3, 2)).astype(np.float32),
+                              {"state": rng.normal(size=(3, 5)).astype(np.float32)})]
+    path = demos.save(tmp_path / "d.hdf5", episodes, "imle/Kitchen-v0")
+    from imle_gym.demos.store import read_attrs
+
+    assert read_attrs(path)["fps"] == 12
+
+
+def test_the_control_rates_are_the_envs_own():
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    import imle_gym
+
+    for env_id, hz in imle_gym.CONTROL_HZ.items():
+        env_class = load_env_creator(gym.spec(env_id).entry_point)
+        assert env_class.metadata["render_fps"] == hz, env_id
+
+
+def rendered_pusht(tmp_path):
+    rng = np.random.default_rng(2)
+    episodes = [demos.Episode(rng.uniform(0, 512, size=(n, 2)).astype(np.float32),
+                              {"state": rng.uniform(0, 512, size=(n, 5)).astype(np.float32),
+                               "agent_pos": rng.uniform(0, 512, size=(n, 2)).astype(np.float32),
+                               "pixels": frames_for(n)},
+                              states=rng.normal(size=(n, 10)))
+                for n in (6, 4, 5)]
+    return episodes, demos.save(tmp_path / "rendered.hdf5", episodes, "imle/PushT-v0",
+                                {"obs_type": "pixels_agent_pos"},
+                                masks={"train": ["demo_0", "demo_2"], "valid": ["demo_1"]})
+
+
+def test_a_rendered_pusht_file_exports_in_lerobots_image_layout(tmp_path):
+    episodes, src = rendered_pusht(tmp_path)
+    out = lerobot_writer.export_lerobot(src, tmp_path / "lr", codec="libx264")
+    features = json.loads((out / "meta/info.json").read_text())["features"]
+    assert features["observation.state"]["shape"] == [2]  # the agent, as LeRobot's Push-T
+    assert "observation.environment_state" not in features  # no privileged state by default
+    back = demos.load(lerobot_format.import_lerobot(out, tmp_path / "back.hdf5"))
+    assert back.episodes[0].obs["agent_pos"].shape == (6, 2)
+    np.testing.assert_array_equal(back.episodes[1].obs["agent_pos"], episodes[1].obs["agent_pos"])
+
+
+def test_our_export_comes_back_whole_without_naming_the_env(tmp_path):
+    episodes, src = rendered_pusht(tmp_path)
+    out = lerobot_writer.export_lerobot(src, tmp_path / "lr",
+                                        obs_keys=["pixels", "agent_pos", "state"],
+                                        codec="libx264")
+    features = json.loads((out / "meta/info.json").read_text())["features"]
+    assert features["observation.environment_state"]["shape"] == [5]
+    back = demos.load(lerobot_format.import_lerobot(out, tmp_path / "back.hdf5"))
+    assert (back.env_id, back.env_kwargs) == ("imle/PushT-v0", {"obs_type": "pixels_agent_pos"})
+    assert sorted(back.episodes[0].obs) == ["agent_pos", "pixels", "state"]
+    assert back.masks == {"train": ["demo_0", "demo_2"], "valid": ["demo_1"]}
+    for ours, again in zip(episodes, back.episodes):
+        np.testing.assert_array_equal(again.states, ours.states)  # exact, for replay
+        np.testing.assert_array_equal(again.obs["state"], ours.obs["state"])
+
+
+def lerobot_keypoint_pusht(root, lengths=(7, 5)):
+    """LeRobot's keypoint Push-T layout: observation.state (agent, 2) and
+    observation.environment_state (gym-pusht's 8 keypoints, 16); robot_type unknown."""
+    import gymnasium as gym
+
+    env = gym.make("imle/PushT-v0", obs_type="environment_state_agent_pos")
+    cols = {k: [] for k in ("action", "observation.state", "observation.environment_state",
+                            "timestamp", "frame_index", "episode_index", "index",
+                            "task_index")}
+    rows, start = [], 0
+    for i, n in enumerate(lengths):
+        obs, _ = env.reset(seed=i)
+        for t in range(n):
+            action = env.action_space.sample()
+            cols["observation.state"].append(obs["agent_pos"])
+            cols["observation.environment_state"].append(obs["environment_state"])
+            cols["action"].append(action)
+            for k, v in (("timestamp", t / FPS), ("frame_index", t), ("episode_index", i),
+                         ("index", start + t), ("task_index", 0)):
+                cols[k].append(v)
+            obs, *_ = env.step(action)
+        rows.append({"episode_index": i, "tasks": ["push the T"], "length": n,
+                     "data/chunk_index": 0, "data/file_index": 0,
+                     "dataset_from_index": start, "dataset_to_index": start + n})
+        start += n
+    arrays = {k: fixed_list(np.stack(v)) if k.startswith(("action", "observation")) else
+              pa.array(np.asarray(v, np.float32 if k == "timestamp" else np.int64))
+              for k, v in cols.items()}
+    (root / "data/chunk-000").mkdir(parents=True)
+    pq.write_table(pa.table(arrays), root / "data/chunk-000/file-000.parquet")
+    (root / "meta/episodes/chunk-000").mkdir(parents=True)
+    pq.write_table(pa.Table.from_pylist(rows), root / "meta/episodes/chunk-000/file-000.parquet")
+    vector = {"dtype": "float32", "names": None}
+    features = {"action": {**vector, "shape": [2]}, "observation.state": {**vector, "shape": [2]},
+                "observation.environment_state": {**vector, "shape": [16]},
+                **lerobot_format.INDEX_FEATURES}
+    (root / "meta/info.json").write_text(json.dumps({
+        "codebase_version": "v3.0", "robot_type": "unknown", "fps": FPS,
+        "data_path": lerobot_format.DATA_PATH, "features": features}))
+
+
+def test_lerobots_keypoint_pusht_trains_on_our_env(tmp_path):
+    from imle_agents import IMLEAgent
+
+    lerobot_keypoint_pusht(tmp_path / "lr")
+    path = lerobot_format.import_lerobot(tmp_path / "lr", tmp_path / "kp.hdf5",
+                                         env_id="imle/PushT-v0")
+    ds = demos.load(path)
+    assert ds.env_kwargs == {"obs_type": "environment_state_agent_pos"}
+    agent = IMLEAgent("MultiInputPolicy", ds.make_env(), seed=0, down_dims=(16, 32),
+                      n_groups=4, batch_size=4, n_samples=4)
+    agent.learn(ds, n_steps=2)
+    assert agent.demo_keys == {"agent_pos": "agent_pos", "environment_state": "environment_state"}
+
+
+def test_gym_pusht_keypoints_follow_the_block():
+    """Keypoint 0 is the bar's corner at the T's local (-60, 0); 6-7 end the stem."""
+    import gymnasium as gym
+
+    env = gym.make("imle/PushT-v0", obs_type="environment_state_agent_pos")
+    obs, _ = env.reset(options={"reset_to_state": [100, 100, 256, 200, 0.0]})
+    kp = obs["environment_state"].reshape(8, 2)
+    np.testing.assert_allclose(kp[[0, 1, 6, 7]], [[196, 200], [316, 200], [271, 320],
+                                                  [241, 320]], atol=1e-3)
+
+
+def test_a_v21_dataset_names_lerobots_converter(tmp_path):
+    write_fixture(tmp_path / "old", version="v2.1")
+    with pytest.raises(LeRobotFormatError,
+                       match=r"python -m lerobot.scripts.convert_dataset_v21_to_v30 .*--root="):
+        lerobot_format.read_lerobot(tmp_path / "old")

@@ -11,6 +11,7 @@ from gymnasium import spaces
 from imle_gym.envs.pusht import physics
 from imle_gym.envs.pusht.physics import (
     GOAL_POSE,
+    GYM_PUSHT_KEYPOINTS,
     STATE_DIM,
     SUCCESS_COVERAGE,
     T_KEYPOINTS,
@@ -22,7 +23,7 @@ from imle_gym.envs.pusht.physics import (
 from imle_gym.envs.pusht.render import draw_scene
 from imle_gym.errors import InvalidInput
 
-OBS_TYPES = ("state", "keypoints", "pixels", "pixels_agent_pos")
+OBS_TYPES = ("state", "keypoints", "pixels", "pixels_agent_pos", "environment_state_agent_pos")
 
 
 class PushTEnv(gym.Env):
@@ -49,6 +50,9 @@ class PushTEnv(gym.Env):
       corners and the centre of gravity) as x, y pairs, then agent x, y.
     - ``"pixels"``: ``Box(0, 255, (96, 96, 3), uint8)`` top-down image (no action marker).
     - ``"pixels_agent_pos"``: ``Dict(pixels=..., agent_pos=Box((2,), float32))``.
+    - ``"environment_state_agent_pos"``: ``Dict(environment_state=Box((16,)),
+      agent_pos=Box((2,)))``: gym-pusht's eight keypoints (``physics.GYM_PUSHT_KEYPOINTS``)
+      and the agent, the layout of LeRobot's keypoint Push-T datasets.
 
     ## Rewards
     ``clip(coverage / 0.95, 0, 1)``, with ``coverage`` the area of the goal T covered by
@@ -119,6 +123,10 @@ class PushTEnv(gym.Env):
             return spaces.Box(-ws, 2 * ws, shape=(2 * len(T_KEYPOINTS) + 2,), dtype=np.float32)
         if self.obs_type == "pixels":
             return pixels
+        if self.obs_type == "environment_state_agent_pos":
+            keypoints = spaces.Box(-ws, 2 * ws, shape=(2 * len(GYM_PUSHT_KEYPOINTS),),
+                                   dtype=np.float32)
+            return spaces.Dict({"environment_state": keypoints, "agent_pos": agent_pos})
         return spaces.Dict({"pixels": pixels, "agent_pos": agent_pos})
 
     # -- Gymnasium API -----------------------------------------------------------------
@@ -209,6 +217,9 @@ class PushTEnv(gym.Env):
         if self.obs_type == "keypoints":
             kp = pose_to_world(T_KEYPOINTS, pose).reshape(-1)
             return np.concatenate([kp, agent]).astype(np.float32)
+        if self.obs_type == "environment_state_agent_pos":
+            kp = pose_to_world(GYM_PUSHT_KEYPOINTS, pose).reshape(-1).astype(np.float32)
+            return {"environment_state": kp, "agent_pos": agent.astype(np.float32)}
         pixels = draw_scene(self.obs_size, self.sim.agent_pos, pose, self.goal_pose)
         if self.obs_type == "pixels":
             return pixels

@@ -34,6 +34,13 @@ T_OUTLINE = np.array(
 T_CENTER_OF_GRAVITY = np.array([0.0, 45.0])
 #: Keypoints observed by ``obs_type="keypoints"``: the eight outline corners and the CoG.
 T_KEYPOINTS = np.vstack([T_OUTLINE, T_CENTER_OF_GRAVITY])
+#: gym-pusht's ``environment_state`` keypoints (LeRobot's Push-T datasets store them as
+#: ``observation.environment_state``): the bar's four corners, then the stem's, each in
+#: the order pymunk's convex hull gives them (checked against gym-pusht 0.1.x).
+GYM_PUSHT_KEYPOINTS = np.array(
+    [(-60, 0), (60, 0), (60, 30), (-60, 30), (-15, 30), (15, 30), (15, 120), (-15, 120)],
+    dtype=np.float64,
+)
 T_AREA = 6300.0
 
 _WALL_INNER_LO, _WALL_INNER_HI, _WALL_THICKNESS = 7.0, 504.0, 100.0
