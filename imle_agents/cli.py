@@ -18,12 +18,12 @@ from imle_gym.errors import refuse_to_overwrite
 DEFAULT_DEMOS = shipped_demos("pusht", must_exist=False)  # main_job generates it if absent
 
 
-def _parse_kwargs(pairs: list[str]) -> dict:
+def _parse_kwargs(pairs: list[str], flag: str = "--env-kwarg") -> dict:
     """``key=value`` pairs (values parsed as JSON where they parse) for env kwargs."""
     out = {}
     for pair in pairs or []:
         if "=" not in pair:
-            raise SystemExit(f"--env-kwarg expects key=value, got {pair!r}")
+            raise SystemExit(f"error: {flag} expects key=value, got {pair!r}")
         key, value = pair.split("=", 1)
         try:
             out[key] = json.loads(value)
@@ -188,6 +188,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     kwargs = json.loads(args.driver_kwargs) if args.driver_kwargs else {}
+    kwargs.update(_parse_kwargs(args.options, "imle serve --driver D"))
     server = RobotServer(load_driver(args.driver, **kwargs), bind=args.bind, token=args.token,
                          lockstep=args.lockstep, watchdog_s=args.watchdog,
                          lease_s=args.lease, max_relative_target=args.max_relative_target,
@@ -210,20 +211,41 @@ def cmd_curve_keys(args: argparse.Namespace) -> None:
           f"{args.folder}); {public}: give it to every client (--server-key {public})")
 
 
+def _teleop(args: argparse.Namespace, env, info: dict):
+    """The demo source ``--teleop`` names."""
+    from imle_gym.errors import InvalidInput
+    from imle_gym.real.record import ExpertTeleop, MouseTeleop
+
+    kind, _, type_name = args.teleop.partition(":")
+    if kind == "expert":
+        if not info.get("env_id"):
+            raise InvalidInput("--teleop expert needs a sim driver (the server names no env)")
+        return ExpertTeleop(info["env_id"])
+    if kind == "mouse":
+        return MouseTeleop(env)
+    if kind == "lerobot" and type_name:
+        from imle_gym.real.lerobot_link import LeRobotTeleop
+
+        if not info.get("action_names"):
+            raise InvalidInput("--teleop lerobot:TYPE needs a server that names its actions "
+                               "(imle serve --driver lerobot:TYPE)")
+        return LeRobotTeleop(type_name, info["action_names"], args.episode_steps,
+                             **_parse_kwargs(args.teleop_option, "--teleop-option"))
+    raise InvalidInput(f"--teleop {args.teleop!r}: use mouse, expert or lerobot:TYPE")
+
+
 def cmd_record(args: argparse.Namespace) -> None:
     from imle_gym.demos.store import DemoWriter
     from imle_gym.envs.real_robot import RealRobotEnv
-    from imle_gym.errors import InvalidInput
-    from imle_gym.real.record import ExpertTeleop, MouseTeleop, record
+    from imle_gym.real.record import record
 
     refuse_to_overwrite(args.out, args.overwrite)
     env = RealRobotEnv(args.robot, token=args.token, render_mode="rgb_array",
                        server_key=args.server_key)
+    teleop = None
     try:
         info = env.server_info
-        if args.teleop == "expert" and not info.get("env_id"):
-            raise InvalidInput("--teleop expert needs a sim driver (the server names no env)")
-        teleop = ExpertTeleop(info["env_id"]) if args.teleop == "expert" else MouseTeleop(env)
+        teleop = _teleop(args, env, info)
         # A sim's demos name the sim, so they train and evaluate without the server.
         env_id = info.get("env_id") or "imle/RealRobot-v0"
         env_kwargs = info.get("env_kwargs") if info.get("env_id") else {"address": args.robot}
@@ -247,6 +269,8 @@ def cmd_record(args: argparse.Namespace) -> None:
             raise SystemExit(130) from None
         writer.close()
     finally:
+        if hasattr(teleop, "close"):  # a leader arm is released
+            teleop.close()
         env.close()
     kept = sum(s["kept"] for s in summaries)
     print(f"kept {kept} of {len(summaries)} episodes -> {args.out}")
@@ -336,7 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("serve", help="serve a robot (or a sim as one) to imle/RealRobot-v0")
     p.add_argument("--driver", default="sim:imle/PushT-v0",
-                   help="sim:ENV_ID or package.module:DriverClass")
+                   help="sim:ENV_ID, lerobot:TYPE (a LeRobot robot; docs/envs/lerobot.md) "
+                   "or package.module:DriverClass")
+    p.add_argument("options", nargs="*", metavar="KEY=VALUE",
+                   help="the driver's options (lerobot:TYPE: action_limits=FILE.json, "
+                   "control_hz=30, max_episode_steps=N and the robot config's fields)")
     p.add_argument("--driver-kwargs", default=None, help="JSON kwargs for the driver")
     p.add_argument("--bind", default="127.0.0.1:5555",
                    help="host:port (loopback by default; 0.0.0.0:PORT serves the network)")
@@ -364,8 +392,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--token", default=None, help="shared secret (default $IMLE_ROBOT_TOKEN)")
     p.add_argument("--server-key", default=None, metavar="FILE",
                    help="the server's CURVE public key (server.key) where it serves --curve")
-    p.add_argument("--teleop", choices=["mouse", "expert"], default="mouse",
-                   help="mouse: a person in a pygame window; expert: the sim's scripted expert")
+    p.add_argument("--teleop", default="mouse",
+                   help="mouse: a person in a pygame window; expert: the sim's scripted "
+                   "expert; lerobot:TYPE: a LeRobot teleoperator (a leader arm)")
+    p.add_argument("--teleop-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of the LeRobot teleoperator's config (repeat)")
+    p.add_argument("--episode-steps", type=int, default=None,
+                   help="end each episode after this many steps (a leader arm never ends one)")
     p.add_argument("-n", type=int, default=20, help="episodes to keep")
     p.add_argument("-o", "--out", required=True, help="HDF5 file to write")
     p.add_argument("--seed", type=int, default=None, help="first episode seed (sims)")

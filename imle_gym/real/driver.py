@@ -123,14 +123,21 @@ class SimDriver(RobotDriver):
 
 
 def load_driver(spec: str, **kwargs: Any) -> RobotDriver:
-    """``sim:ENV_ID`` (a SimDriver) or ``package.module:ClassName`` (yours)."""
+    """``sim:ENV_ID`` (a SimDriver), ``lerobot:TYPE`` (a LeRobot robot,
+    :class:`~imle_gym.real.lerobot_link.LeRobotDriver`) or ``package.module:ClassName``
+    (yours)."""
     kind, _, rest = spec.partition(":")
     from imle_gym.errors import InvalidInput
 
     if not rest:
-        raise InvalidInput(f"driver {spec!r}: use sim:imle/PushT-v0 or package.module:ClassName")
+        raise InvalidInput(f"driver {spec!r}: use sim:imle/PushT-v0, lerobot:TYPE or "
+                           "package.module:ClassName")
     if kind == "sim":
         return SimDriver(rest, **kwargs)
+    if kind == "lerobot":
+        from imle_gym.real.lerobot_link import LeRobotDriver
+
+        return LeRobotDriver(rest, **kwargs)
     import importlib
 
     try:

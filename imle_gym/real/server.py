@@ -319,7 +319,8 @@ class RobotServer:
                 "control_hz": driver.control_hz, "lockstep": self.lockstep,
                 "max_episode_steps": driver.max_episode_steps,
                 "driver": type(driver).__name__, "obs_key": driver.obs_key,
-                "env_id": driver.env_id, "env_kwargs": driver.env_kwargs or {}})
+                "env_id": driver.env_id, "env_kwargs": driver.env_kwargs or {},
+                "action_names": getattr(driver, "action_names", None)})
         elif kind == "clear_estop":
             if self.estopped:
                 log.warning("emergency stop cleared by client %s", _name(identity))

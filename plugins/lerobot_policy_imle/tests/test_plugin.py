@@ -158,8 +158,10 @@ def test_lerobots_keypoint_pusht_written_by_lerobot_imports_for_our_env(tmp_path
 
 # -- docs/envs/lerobot.md runs as written (budgets shrunk) -----------------------------
 GUIDE = Path(__file__).resolve().parents[3] / "docs" / "envs" / "lerobot.md"
-#: Installs and venv activation: this venv is the one they make.
-NOT_RUN = ("python3.12 -m venv", ".venv-lerobot/bin/pip", ". .venv-lerobot")
+#: Installs and venv activation: this venv is the one they make. The robot link's
+#: lines (a server left running, a leader arm) run in tests/imle_gym/test_lerobot_link.py.
+NOT_RUN = ("python3.12 -m venv", ".venv-lerobot/bin/pip", ". .venv-lerobot", "echo ",
+           "export ", "imle serve", "imle record")
 SHRINK = ((r"--steps=\d+", "--steps=2"), (r"--episodes \d+", "--episodes 2"),
           (r"range\(300\)", "range(20)"))
 
