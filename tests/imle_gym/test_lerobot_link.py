@@ -116,7 +116,8 @@ def test_limits_come_from_a_file_and_clip_actions(served, tmp_path):
 
 
 def test_a_missing_action_limit_is_refused_by_name():
-    with pytest.raises(InvalidInput, match=r"no action limits for \['gripper.pos'\].*action_limits="):
+    with pytest.raises(InvalidInput,
+                       match=r"no action limits for \['gripper.pos'\].*action_limits="):
         load_driver("lerobot:dummy_follower", silent=True,
                     action_limits={k: v for k, v in LIMITS.items() if k != "gripper.pos"})
 
