@@ -11,14 +11,14 @@ def add_parser(sub) -> None:
                        "Stable-Baselines3 (latent steering, a latent codebook or a "
                        "residual)")
     p.add_argument("checkpoint")
-    p.add_argument("--method", choices=["latent", "codebook", "episode", "residual",
-                                        "chunk-residual"], default="latent",
-                   help="latent: SAC/TD3/PPO choose each chunk's latent; codebook: DQN/PPO "
-                   "choose one of --n-latents fixed prior latents per chunk; episode: one "
-                   "of them per episode, from its first observation; residual: a "
-                   "correction on each action; chunk-residual: one on each chunk")
+    from imle_agents.finetune import methods
+
+    specs = [methods.get(n) for n in methods.names()]
+    p.add_argument("--method", choices=[s.name for s in specs], default="latent",
+                   help="; ".join(f"{s.name}: {s.help}" for s in specs))
     p.add_argument("--algo", choices=["sac", "td3", "ppo", "dqn"], default=None,
-                   help="default: dqn for --method codebook and episode, else sac")
+                   help="default: the method's first ("
+                   + ", ".join(f"{s.name} {s.algorithms[0]}" for s in specs) + ")")
     p.add_argument("--env-steps", type=int, default=200_000,
                    help="budget in primitive env steps (a latent step is T_a of them)")
     p.add_argument("--out", required=True, help="folder for best.zip, last.zip, the curve")
@@ -53,33 +53,26 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from imle_agents.finetune.steered import CODEBOOK_METHODS
+    from imle_agents.finetune.config import FinetuneConfig
     from imle_agents.finetune.train import finetune
-
-    algo = args.algo or ("dqn" if args.method in CODEBOOK_METHODS else "sac")
     from imle_agents.train_cli import terminate_as_interrupt
 
+    config = FinetuneConfig(
+        method=args.method, algo=args.algo, env_steps=args.env_steps, n_envs=args.n_envs,
+        eval_freq=args.eval_freq, eval_episodes=args.eval_episodes, seed=args.seed,
+        latent_bound=args.latent_bound, reward=args.reward, gamma=args.gamma,
+        gradient_steps=args.gradient_steps, warm_start_steps=args.warm_start,
+        scale=args.scale, n_latents=args.n_latents, codebook_seed=args.codebook_seed,
+        n_step=args.n_step, eval_deterministic=not args.eval_stochastic)
     try:
         with terminate_as_interrupt():  # kill (SIGTERM) keeps the run as Ctrl-C does
-            log = _finetune(args, algo, finetune)
+            log = finetune(args.checkpoint, args.out, config, resume=args.resume)
     except KeyboardInterrupt:
         again = " ".join(a for a in args.argv if a != "--resume")
         print(f"\ninterrupted: {args.out} keeps the run up to its last evaluation (model, "
               f"replay buffer, curve); go on with: imle {again} --resume", file=sys.stderr)
         raise SystemExit(130) from None
     report(args, log)
-
-
-def _finetune(args: argparse.Namespace, algo: str, finetune) -> dict:
-    return finetune(args.checkpoint, args.out, method=args.method, algo=algo,
-                   env_steps=args.env_steps, n_envs=args.n_envs, eval_freq=args.eval_freq,
-                   eval_episodes=args.eval_episodes, seed=args.seed,
-                   latent_bound=args.latent_bound, reward=args.reward, gamma=args.gamma,
-                   gradient_steps=args.gradient_steps, warm_start_steps=args.warm_start,
-                   scale=args.scale, n_latents=args.n_latents,
-                   codebook_seed=args.codebook_seed, n_step=args.n_step,
-                   eval_deterministic=not args.eval_stochastic,
-                   resume=args.resume)
 
 
 def report(args: argparse.Namespace, log: dict) -> None:

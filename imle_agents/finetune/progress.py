@@ -34,30 +34,32 @@ def chosen(log: dict) -> dict | None:
 class EvalEveryEnvSteps(BaseCallback):
     """Counts env steps (``info["env_steps"]`` per chunk, else 1) and evaluates."""
 
-    def __init__(self, agent, method: str, out: Path, log: dict, eval_freq: int,
-                 eval_episodes: int, start_steps: int, target_steps: int, wrapper_kwargs: dict,
-                 progress_bar: bool, deterministic: bool = True) -> None:
+    def __init__(self, agent, config, out: Path, log: dict, start_steps: int,
+                 progress_bar: bool) -> None:
         super().__init__()
-        self.agent, self.method, self.out, self.log = agent, method, out, log
-        self.eval_freq, self.eval_episodes = eval_freq, eval_episodes
-        self.env_steps, self.target = start_steps, target_steps
-        self.next_eval = (start_steps // eval_freq + 1) * eval_freq if eval_freq else None
-        self.wrapper_kwargs, self.deterministic = wrapper_kwargs, deterministic
-        self.bar = tqdm(total=target_steps, initial=start_steps, unit="env step",
-                        desc=f"finetune ({method})", disable=not progress_bar)
+        self.agent, self.config, self.out, self.log = agent, config, out, log
+        self.method = config.method
+        self.eval_freq, self.eval_episodes = config.eval_freq, config.eval_episodes
+        self.env_steps, self.target = start_steps, config.env_steps
+        self.next_eval = ((start_steps // self.eval_freq + 1) * self.eval_freq
+                          if self.eval_freq else None)
+        self.deterministic = config.eval_deterministic
+        self.bar = tqdm(total=self.target, initial=start_steps, unit="env step",
+                        desc=f"finetune ({self.method})", disable=not progress_bar)
 
     def steered(self):
-        from imle_agents.finetune.steered import CODEBOOK_METHODS, SteeredAgent
+        from imle_agents.finetune import methods
+        from imle_agents.finetune.steered import SteeredAgent
 
-        kw = self.wrapper_kwargs
+        c = self.config
         codebook = None
-        if self.method in CODEBOOK_METHODS:
+        if methods.get(c.method).uses_codebook:
             from imle_agents.finetune.latent import latent_codebook
 
             size = int(np.prod(self.agent.ema.averaged.chunk_shape))
-            codebook = latent_codebook(kw["n_latents"], size, kw["codebook_seed"])
-        return SteeredAgent(self.agent, self.model, self.method, kw["latent_bound"],
-                            kw["scale"], codebook=codebook)
+            codebook = latent_codebook(c.n_latents, size, c.codebook_seed)
+        return SteeredAgent(self.agent, self.model, c.method, c.latent_bound, c.scale,
+                            c.ddim_steps, codebook=codebook)
 
     def _on_step(self) -> bool:
         steps = sum(int(i.get("env_steps", 1)) for i in self.locals["infos"])

@@ -20,17 +20,10 @@ from gymnasium import spaces
 from imle_agents.common import observations as inputs
 from imle_agents.common.context import next_actions
 from imle_agents.common.registry import register_agent
+from imle_agents.finetune import methods
 from imle_agents.finetune.latent import ChunkRunner, frozen_policy
-from imle_agents.finetune.residual import BaseActor, base_chunk_and_observation, corrected
+from imle_agents.finetune.residual import BaseActor
 from imle_gym.errors import InvalidInput
-
-# The SB3 algorithms each method's action space takes (Box, Discrete, Discrete, Box, Box).
-ALGORITHMS_FOR = {"latent": ("sac", "td3", "ppo"), "codebook": ("dqn", "ppo"),
-                  "episode": ("dqn", "ppo"), "residual": ("sac", "td3", "ppo"),
-                  "chunk-residual": ("sac", "td3", "ppo")}
-METHODS = tuple(ALGORITHMS_FOR)
-#: The methods whose RL action is an index into a codebook of prior latents.
-CODEBOOK_METHODS = ("codebook", "episode")
 
 
 def sb3_algorithms() -> dict[str, type]:
@@ -54,30 +47,32 @@ class _Rollout:
 class SteeredAgent:
     """``agent`` (frozen) steered by ``model`` (an SB3 SAC, TD3, PPO or DQN).
 
-    :param method: ``"latent"`` (the model picks each chunk's latent), ``"codebook"``
-        (it picks the index of one of ``codebook``'s latents), ``"episode"`` (it picks
-        one at the episode's first step, which is held to its end), ``"residual"`` (it adds
-        ``scale`` x half-range at most to each action) or ``"chunk-residual"`` (the same
-        on each chunk of the zero latent, decided once per chunk).
+    :param method: a method of :mod:`imle_agents.finetune.methods`: ``"latent"`` (the
+        model picks each chunk's latent), ``"codebook"`` (it picks the index of one of
+        ``codebook``'s latents), ``"episode"`` (it picks one at the episode's first step,
+        held to its end), ``"residual"`` (it adds ``scale`` x half-range at most to each
+        action) or ``"chunk-residual"`` (the same on each chunk of the zero latent).
     :param codebook: (n_latents, T_p * A) latents, for the codebook methods.
     """
 
     def __init__(self, agent, model, method: str = "latent", latent_bound: float = 1.5,
                  scale: float = 0.1, ddim_steps: int = 10,
                  codebook: np.ndarray | None = None) -> None:
-        if method not in METHODS:
-            raise InvalidInput(f"method must be one of {METHODS}, got {method!r}")
-        if (method in CODEBOOK_METHODS) != (codebook is not None):
+        self.spec = methods.get(method)
+        if self.spec.uses_codebook != (codebook is not None):
             raise InvalidInput(f"pass codebook= exactly when method is one of "
-                               f"{CODEBOOK_METHODS} (the latents the model's indices pick, "
+                               f"{[n for n in methods.names() if methods.get(n).uses_codebook]}"
+                               " (the latents the model's indices pick, "
                                "CodebookSteeringEnv.codebook)")
         self.codebook = None if codebook is None else np.asarray(codebook, np.float32)
         self.agent, self.model, self.method = agent, model, method
         self.latent_bound, self.scale, self.ddim_steps = latent_bound, scale, ddim_steps
         self.env_id, self.env_kwargs = agent.env_id, agent.env_kwargs
         self.observation_space, self.action_space = agent.observation_space, agent.action_space
-        self._policy = frozen_policy(agent, ddim_steps) if method != "residual" else None
-        self._actor = BaseActor(agent) if method == "residual" else None
+        per_step = self.spec.per_env_step
+        self._policy = None if per_step else frozen_policy(agent, ddim_steps)
+        #: The base agent acting beside the model, for the per-env-step methods.
+        self.actor = BaseActor(agent) if per_step else None
         self._context = None
 
     def reset(self) -> None:
@@ -99,17 +94,17 @@ class SteeredAgent:
             ctx["envs"][i] = self._fresh()
         obs = [({k: v[i] for k, v in raw.items()} if is_dict else raw["obs"][i])
                for i in range(n)]
-        if self.method != "residual":
-            actions = self._chunk_actions(ctx, obs, deterministic)
-        else:
-            actions = self._residual_actions(ctx, obs, raw if is_dict else raw["obs"],
+        if self.spec.per_env_step:
+            actions = self.spec.step_actions(self, ctx, obs, raw if is_dict else raw["obs"],
                                              starts, deterministic)
+        else:
+            actions = self._chunk_actions(ctx, obs, deterministic)
         if state is None:
             self._context = ctx
         return (actions if batched else actions[0]), ctx
 
     def _fresh(self) -> _Rollout:
-        runner = None if self.method == "residual" else \
+        runner = None if self.spec.per_env_step else \
             ChunkRunner(self.agent, self.ddim_steps, policy=self._policy)
         return _Rollout(runner)
 
@@ -119,46 +114,8 @@ class SteeredAgent:
             (rollout.runner.push if rollout.started else rollout.runner.start)(o)
             rollout.started = True
         actions = next_actions([r.queue for r in envs],
-                               lambda need: self._plan(envs, need, deterministic))
+                               lambda need: self.spec.plan(self, envs, need, deterministic))
         return actions.astype(self.action_space.dtype)
-
-    def _plan(self, envs: list[_Rollout], need: list[int], deterministic: bool) -> list:
-        """The executed actions of each env in ``need``, one batched SB3 prediction."""
-        low, high = self.action_space.low, self.action_space.high
-        if self.method == "episode":  # a latent is chosen at the first plan, then held
-            need_latent = [i for i in need if envs[i].latent is None]
-            if need_latent:
-                action, _ = self.model.predict(_stacked([envs[i].runner.observation()
-                                                         for i in need_latent]),
-                                               deterministic=deterministic)
-                for j, i in enumerate(need_latent):
-                    envs[i].latent = self.codebook[int(np.ravel(action[j])[0])]
-            return [envs[i].runner.actions(envs[i].latent) for i in need]
-        if self.method == "chunk-residual":
-            base, rl_obs = zip(*(base_chunk_and_observation(envs[i].runner, low, high)
-                                 for i in need))
-        else:
-            rl_obs = [envs[i].runner.observation() for i in need]
-        action, _ = self.model.predict(_stacked(rl_obs), deterministic=deterministic)
-        planned = []
-        for j, i in enumerate(need):
-            if self.method == "chunk-residual":
-                chunk = corrected(base[j], action[j].reshape(base[j].shape), self.scale,
-                                  low, high)
-            elif self.codebook is not None:
-                chunk = envs[i].runner.actions(self.codebook[int(np.ravel(action[j])[0])])
-            else:
-                z = np.clip(action[j], -self.latent_bound, self.latent_bound)
-                chunk = envs[i].runner.actions(z)
-            planned.append(chunk)
-        return planned
-
-    def _residual_actions(self, ctx, obs: list, batch, starts, deterministic) -> np.ndarray:
-        base, ctx["base"] = self.agent.predict(batch, state=ctx["base"], episode_start=starts,
-                                               deterministic=True)
-        rl_obs = [self._actor.observation(o, b) for o, b in zip(obs, base)]
-        residual, _ = self.model.predict(_stacked(rl_obs), deterministic=deterministic)
-        return np.stack([self._actor.corrected(b, r, self.scale) for b, r in zip(base, residual)])
 
     # -- checkpoints -------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
@@ -209,13 +166,6 @@ class SteeredAgent:
                         if "codebook.npy" in names else None)
         return cls(agent, model, meta["method"], meta["latent_bound"], meta["scale"],
                    meta["ddim_steps"], codebook)
-
-
-def _stacked(rl_obs: list):
-    """RL observations of several envs as one SB3 batch (arrays, or dicts of arrays)."""
-    if isinstance(rl_obs[0], dict):
-        return {k: np.stack([o[k] for o in rl_obs]) for k in rl_obs[0]}
-    return np.stack(rl_obs)
 
 
 def _npy(array: np.ndarray) -> bytes:

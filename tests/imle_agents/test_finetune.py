@@ -499,3 +499,34 @@ def test_ctrl_c_in_finetune_is_one_line_naming_the_resume(tmp_path, monkeypatch,
     assert stop.value.code == 130 and "Traceback" not in err
     assert f"go on with: imle {' '.join(args)} --resume" in err
     assert (tmp_path / "ft" / "last_model.zip").exists()
+
+
+def test_a_method_is_one_registered_object_that_every_part_uses(tmp_path):
+    """A new method is one Method object: finetune, SteeredAgent, the CLI's choices and
+    help all take it from the registry (here a latent method with a tighter bound)."""
+    import dataclasses
+
+    from imle_agents.cli import build_parser
+    from imle_agents.finetune import finetune, methods
+    from imle_agents.finetune.methods import latent
+
+    assert methods.names()[:3] == ["latent", "chunk-residual", "codebook"]
+    assert methods.get("episode").defaults["gradient_steps"] == 16
+    with pytest.raises(InvalidInput, match="unknown fine-tuning method 'nope'.*'latent'"):
+        methods.get("nope")
+    tight = dataclasses.replace(methods.get("latent"), name="tight-latent",
+                                help="latents within 0.5", algorithms=("td3",))
+    assert isinstance(tight, latent.LatentMethod)
+    methods.register(tight)
+    try:
+        help_text = build_parser()._subparsers._group_actions[0].choices["finetune"] \
+            .format_help()
+        assert "tight-latent: latents within 0.5" in " ".join(help_text.split())
+        log = finetune(CKPT, tmp_path / "ft", method="tight-latent", env_steps=200,
+                       eval_freq=200, eval_episodes=1, warm_start_steps=5, latent_bound=0.5,
+                       progress_bar=False)
+        assert log["points"][-1]["env_steps"] >= 200
+        steered = SteeredAgent.load(tmp_path / "ft/last.zip")
+        assert steered.method == "tight-latent"
+    finally:
+        methods._REGISTRY.pop("tight-latent")
