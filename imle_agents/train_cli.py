@@ -39,8 +39,10 @@ def add_parser(sub, parse_kwargs) -> None:
     p.add_argument("--config", action="append", help="agent config key=value")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="folder for agent.zip and logs")
-    p.add_argument("--resume", default=None, help="checkpoint to continue training; "
-                   "--steps is then the total to reach (the checkpoint's steps count)")
+    p.add_argument("--resume", nargs="?", const=True, default=None, metavar="CHECKPOINT",
+                   help="continue training OUT/agent.zip (as imle finetune --resume "
+                   "continues OUT), or the CHECKPOINT named; --steps is then the total to "
+                   "reach (the checkpoint's steps count)")
     p.add_argument("--save-every", type=float, default=10.0, metavar="MINUTES",
                    help="also save OUT/agent.zip every MINUTES of training, so that a "
                    "killed run loses at most that (0: only at the end)")
@@ -126,6 +128,8 @@ def cmd_train(args: argparse.Namespace, parse_kwargs) -> None:
         ds, env_kwargs = pixel_demos(ds, args.demos, args.obs_type)
     out = Path(args.out)
     checkpoint = out / "agent.zip"
+    if args.resume is True:  # the flag alone: this run's own checkpoint
+        args.resume = str(checkpoint)
     if not args.resume:
         refuse_to_overwrite(checkpoint, args.overwrite, f", or --resume {checkpoint} to "
                             "continue it")

@@ -147,6 +147,17 @@ def test_an_interrupted_train_keeps_its_steps_and_resumes_to_the_same_total(
         main(again)
 
 
+def test_resume_alone_continues_the_runs_own_checkpoint(tmp_path, capsys, five_demos):
+    """``--resume`` is a flag as in imle finetune (a path still works)."""
+    from imle_agents import IMLEAgent
+
+    out = tmp_path / "run"
+    main(["train", "--demos", str(five_demos), "--steps", "3", "--out", str(out), *TINY])
+    main(["train", "--demos", str(five_demos), "--steps", "5", "--out", str(out), "--resume"])
+    assert "resuming at step 3: 2 more, to 5" in capsys.readouterr().out
+    assert IMLEAgent.load(out / "agent.zip").num_steps == 5
+
+
 def test_sigterm_is_handled_as_ctrl_c():
     import os
     import signal
