@@ -1,6 +1,7 @@
 """Robot link load test on loopback: two 96x96 cameras through ``imle serve``.
 
     imle bench robot-link [--quick]
+    imle bench robot-link --load [--minutes 10] [--quick]
 
 The server runs in its own process (``imle serve`` with this file's
 :class:`TwoCameraDriver`: two 96x96 RGB images and a 7-value joint state per
@@ -12,6 +13,12 @@ observation, a 7-value action), the client is ``imle/RealRobot-v0``. Reported:
 - the highest real-time rate the link holds: rates are raised until the client gets
   fewer than 95% of the ticks or the tick jitter p99 passes 20% of the period;
 - fault latencies: the watchdog past its timeout, and the error of a dead server.
+
+``--load``: one client streams at 200 Hz in real time for ``--minutes`` while 8 more
+contend for control (``reset`` and ``step``, refused ``busy``) and poll ``status``, each
+in its own process: replies lost (timeouts), replies that answer none of a client's
+requests, refusals by code, the streamer's step round trip percentiles, and the
+server's resident memory sampled through the run.
 """
 
 from __future__ import annotations
@@ -163,11 +170,150 @@ def fault_latencies(repeats: int) -> dict:
             "dead_server_error_s": dead}
 
 
+def _stream(port: int, results, controlling, stop) -> None:
+    """The controlling client: real-time steps until ``stop`` (after the contenders)."""
+    from imle_gym.real import RobotRefused
+
+    env = RealRobotEnv(f"127.0.0.1:{port}", token=TOKEN, timeout_s=1.0)
+    env.reset()
+    controlling.set()  # the contenders start once the robot is taken
+    rtt, lost, refused = [], 0, {}
+    action = np.zeros(7, np.float32)
+    began = time.monotonic()
+    while not stop.is_set():
+        t0 = time.perf_counter()
+        try:
+            env.step(action)
+            rtt.append(time.perf_counter() - t0)
+        except RobotConnectionError:
+            lost += 1
+        except RobotRefused as err:
+            refused[err.code] = refused.get(err.code, 0) + 1
+            env.reset()
+    results.put({"role": "stream", "steps": len(rtt), "rtt": rtt, "lost": lost,
+                 "refused": refused, "stale": env.client.stale_replies,
+                 "seconds": time.monotonic() - began})
+    env.close()
+
+
+def _contend(port: int, end: float, results) -> None:
+    """A client that keeps asking for control (refused ``busy``) and for the status
+    until ``end`` (a ``time.monotonic()`` time, the same clock in every process)."""
+    from imle_gym.real import RobotRefused
+
+    client = RobotClient(f"127.0.0.1:{port}", TOKEN, timeout_s=1.0)
+    replies, lost, codes = 0, 0, {}
+    kinds = ("status", "reset", "step")
+    i = 0
+    while time.monotonic() < end:
+        kind = kinds[i % 3]
+        i += 1
+        try:
+            arrays = {"action": np.zeros(7, np.float32)} if kind == "step" else None
+            reply = client.request(kind, {} if kind != "reset" else {"seed": None}, arrays)
+            replies += 1
+            if kind == "status" and "watchdog_trips" not in reply.fields:
+                codes["wrong_reply"] = codes.get("wrong_reply", 0) + 1
+        except RobotRefused as err:
+            replies += 1
+            codes[err.code] = codes.get(err.code, 0) + 1
+        except RobotConnectionError:
+            lost += 1
+        time.sleep(0.01)
+    results.put({"role": "contend", "replies": replies, "lost": lost, "codes": codes,
+                 "stale": client.stale_replies})
+    client.close()
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def load_test(minutes: float, n_contenders: int = 8, rate: float = 200.0) -> dict:
+    import multiprocessing as mp
+
+    proc, env = start_server(rate)
+    port = int(env.client.endpoint.rsplit(":", 1)[1])
+    env.close()
+    seconds = minutes * 60
+    results, controlling, stop = mp.Queue(), mp.Event(), mp.Event()
+    streamer = mp.Process(target=_stream, args=(port, results, controlling, stop))
+    memory = [(0.0, _rss_mb(proc.pid))]
+    start = time.monotonic()
+    contenders: list = []
+    try:
+        streamer.start()
+        if not controlling.wait(timeout=30):
+            raise RuntimeError("the streaming client never took control")
+        end = time.monotonic() + seconds
+        contenders = [mp.Process(target=_contend, args=(port, end, results))
+                      for _ in range(n_contenders)]
+        for w in contenders:
+            w.start()
+        while any(w.is_alive() for w in contenders) and time.monotonic() < end + 30:
+            time.sleep(min(5.0, max(0.5, seconds / 20)))
+            memory.append((time.monotonic() - start, _rss_mb(proc.pid)))
+        stop.set()  # the streamer outlasts the contenders: none finds the robot free
+        out = [results.get(timeout=30) for _ in range(n_contenders + 1)]
+        for w in [streamer, *contenders]:
+            w.join(timeout=10)
+    finally:
+        stop.set()
+        proc.terminate()
+        proc.wait()
+    stream = next(r for r in out if r["role"] == "stream")
+    contenders = [r for r in out if r["role"] == "contend"]
+    ms = 1000 * np.array(stream["rtt"])
+    codes: dict[str, int] = {}
+    for r in contenders:
+        for code, n in r["codes"].items():
+            codes[code] = codes.get(code, 0) + n
+    return {"minutes": minutes, "rate": rate, "contenders": n_contenders,
+            "stream_steps_per_s": stream["steps"] / stream["seconds"],
+            "rtt_ms_p50": float(np.median(ms)), "rtt_ms_p99": float(np.percentile(ms, 99)),
+            "rtt_ms_p999": float(np.percentile(ms, 99.9)), "rtt_ms_max": float(ms.max()),
+            "lost": stream["lost"] + sum(r["lost"] for r in contenders),
+            "stale_replies": stream["stale"] + sum(r["stale"] for r in contenders),
+            "stream_refused": stream["refused"], "contender_replies":
+            sum(r["replies"] for r in contenders), "contender_codes": codes,
+            "server_rss_mb": memory}
+
+
+def load_report(r: dict) -> str:
+    rss = [m for _, m in r["server_rss_mb"]]
+    settled = rss[min(2, len(rss) - 1):]  # after start-up allocations
+    refusals = ", ".join(f"{k} {v:,}" for k, v in sorted(r["contender_codes"].items()))
+    rows = [[f"{r['minutes']:g} min, {r['contenders']} contenders + 1 stream at "
+             f"{r['rate']:g} Hz", f"{r['stream_steps_per_s']:.1f}",
+             f"{r['rtt_ms_p50']:.2f} / {r['rtt_ms_p99']:.2f} / {r['rtt_ms_p999']:.2f} / "
+             f"{r['rtt_ms_max']:.1f}", str(r["lost"]), str(r["stale_replies"]),
+             f"{r['contender_replies']:,} ({refusals})",
+             f"{settled[0]:.1f} -> {rss[-1]:.1f} (max {max(rss):.1f})"]]
+    return markdown_table(["load", "stream steps/s", "step round trip ms p50 / p99 / "
+                           "p99.9 / max", "lost replies", "stale replies",
+                           "contender replies (refusals)", "server RSS MB"], rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps per setting")
+    parser.add_argument("--load", action="store_true",
+                        help="8 contending clients and a 200 Hz stream (see the docstring)")
+    parser.add_argument("--minutes", type=float, default=10.0, help="--load: its duration")
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
+    if args.load:
+        minutes = min(args.minutes, 0.2) if args.quick else args.minutes
+        result = load_test(minutes)
+        table = load_report(result) + (f"\n\nLoopback, server in its own process, each "
+                                       f"client in its own; {machine()['cpu']}, "
+                                       f"{machine()['date']}.")
+        write_results(Path(args.out), "robot_link_load", table,
+                      {"machine": machine(), **result})
+        return
     steps = 100 if args.quick else 600
     lockstep = run(None, steps * 5)
     at_10 = run(10.0, steps)

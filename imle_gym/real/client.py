@@ -46,6 +46,9 @@ class RobotClient:
         # socket that outlives it, and the user's process then never exits.
         self._finalizer = weakref.finalize(self, destroy_context, self._ctx)
         self._sock: zmq.Socket | None = None
+        #: Replies that answered none of this client's current requests (late answers to
+        #: abandoned ones, or, were the server to misroute, someone else's): skipped.
+        self.stale_replies = 0
         self._connect()
 
     def _connect(self) -> None:
@@ -78,6 +81,7 @@ class RobotClient:
                 raise RobotRefused(code, reply[-1].decode(errors="replace"))
             message = protocol.decode(self._token, reply)
             if message.reply_to != nonce:
+                self.stale_replies += 1
                 continue  # a late answer to an earlier request: not ours
             if message.kind == "error":
                 raise RobotRefused(message.fields.get("code", "error"),
