@@ -129,9 +129,11 @@ def finetune(checkpoint: str | Path, out: str | Path, config: FinetuneConfig | N
     checkpoint = str(checkpoint)
     agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint,
                                                                           device="cpu")
-    fns = [make_env_fn(checkpoint, config, seed + i, worker=n_envs > 1)
-           for i in range(n_envs)]
-    vec_env = DummyVecEnv(fns) if n_envs == 1 else SubprocVecEnv(fns)
+    vec_env = spec.vec_env(agent, config)
+    if vec_env is None:
+        fns = [make_env_fn(checkpoint, config, seed + i, worker=n_envs > 1)
+               for i in range(n_envs)]
+        vec_env = DummyVecEnv(fns) if n_envs == 1 else SubprocVecEnv(fns)
     vec_env.seed(seed)
     # Env steps per wrapper step, to size SB3's total_timesteps (and with it DQN's
     # exploration schedule): a chunk, one step, or an episode (its length in the warm

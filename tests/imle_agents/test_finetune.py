@@ -530,3 +530,43 @@ def test_a_method_is_one_registered_object_that_every_part_uses(tmp_path):
         assert steered.method == "tight-latent"
     finally:
         methods._REGISTRY.pop("tight-latent")
+
+
+def test_the_batched_residual_vector_acts_as_one_residual_env_per_env():
+    """Env 0 of the batched vector sees what a lone ResidualEnv sees (same seed, same
+    residuals): the agent batched over the vector plans as it plans alone."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from imle_agents.finetune.batched import BatchedResidualVecEnv
+
+    agent = IMLEAgent.load(CKPT)
+    lone = ResidualEnv(imle_gym.make("imle/PushT-v0"), agent, scale=0.2)
+    batched = BatchedResidualVecEnv(DummyVecEnv([lambda: imle_gym.make("imle/PushT-v0")] * 3),
+                                    agent, scale=0.2)
+    assert batched.observation_space == lone.observation_space
+    batched.seed(7)
+    rl_batch = batched.reset()
+    rl_lone, _ = lone.reset(seed=7)
+    np.testing.assert_allclose(rl_batch[0], rl_lone, rtol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        residual = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+        rl_batch, rewards, dones, infos = batched.step(residual)
+        rl_lone, reward, *_, info = lone.step(residual[0])
+        # One generator pass for the batch rounds a little differently from a pass of one.
+        np.testing.assert_allclose(infos[0]["executed_action"], info["executed_action"],
+                                   rtol=1e-5)
+        np.testing.assert_allclose(rl_batch[0], rl_lone, rtol=1e-5, atol=1e-5)
+        assert rewards[0] == pytest.approx(reward, abs=1e-5)
+    with pytest.raises(InvalidInput, match="NaN"):
+        batched.step(np.full((3, 2), np.nan, np.float32))
+
+
+def test_residual_ppo_trains_over_a_batched_vector(tmp_path):
+    from imle_agents.finetune import finetune
+
+    log = finetune(CKPT, tmp_path / "ft", method="residual", algo="ppo", n_envs=4,
+                   env_steps=2_048, eval_freq=2_048, eval_episodes=1, progress_bar=False)
+    assert log["points"][-1]["env_steps"] >= 2_048
+    steered = SteeredAgent.load(tmp_path / "ft/last.zip")
+    assert steered.method == "residual"

@@ -49,6 +49,11 @@ class Method:
         """Planned env steps per wrapper step (sizes SB3's ``total_timesteps``)."""
         return 1 if self.per_env_step else agent.config.action_horizon
 
+    def vec_env(self, agent, settings):
+        """A VecEnv this method builds itself for training (one batched base policy over
+        every env, say); None: one :meth:`wrap` per env, in processes if ``n_envs > 1``."""
+        return None
+
     def warm_action(self, rng: np.random.Generator, space, n: int, settings) -> np.ndarray:
         """``n`` actions of the base policy in the wrapper's action space (warm start)."""
         if self.uses_codebook:

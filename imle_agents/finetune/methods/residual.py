@@ -1,5 +1,7 @@
 """``residual``: a bounded correction (``--scale`` x half-range) on each of the agent's
-actions, decided at every env step from the observation and the base action."""
+actions, decided at every env step from the observation and the base action. Trained
+over a vector of ``--n-envs`` envs with the agent batched across them
+(:class:`~imle_agents.finetune.batched.BatchedResidualVecEnv`, the ResiP recipe)."""
 
 from __future__ import annotations
 
@@ -12,6 +14,18 @@ from imle_agents.finetune.residual import ResidualEnv
 class ResidualMethod(Method):
     def wrap(self, env, agent, settings):
         return ResidualEnv(env, agent, settings.scale)
+
+    def vec_env(self, agent, settings):
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        import imle_gym
+        from imle_agents.finetune.batched import BatchedResidualVecEnv
+
+        def make():
+            return imle_gym.make(agent.env_id, **agent.env_kwargs)
+
+        return BatchedResidualVecEnv(DummyVecEnv([make] * settings.n_envs), agent,
+                                     settings.scale)
 
     def step_actions(self, steered, ctx, obs, batch, starts, deterministic):
         base, ctx["base"] = steered.agent.predict(batch, state=ctx["base"],
