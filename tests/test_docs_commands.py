@@ -1,11 +1,16 @@
-"""Every command and Python snippet of the newcomer's pages runs as written, with its
-budgets shrunk by rule (README.md and docs/quickstart.md; the other pages are not
-covered yet).
+"""Every command and Python snippet of the docs runs as written, with its budgets
+shrunk by rule: README.md, docs/quickstart.md, docs/agents.md, docs/datasets.md and the
+env pages (:data:`PAGES`). Not yet covered: docs/finetune.md and docs/benchmarks.md,
+whose commands are the recipes of hour-long measurements on checkpoints other suites
+make; docs/envs/lerobot.md runs in the LeRobot venv
+(plugins/lerobot_policy_imle/tests/test_plugin.py).
 
 Each page's blocks run in order in one scratch folder that sees the checkout's
 ``datasets/`` (so a command may use what an earlier one wrote, as a reader would). What
-cannot run here is in :data:`SKIPPED`, each with its reason; a command that matches no
-rule and fails, fails the test.
+cannot run here is in :data:`SKIPPED` / :data:`SKIPPED_PY`, each with its reason; a
+command that matches no rule and fails, fails the test. A block tagged ```` ```bash
+robomimic ```` needs robosuite: it runs in the robomimic venv (README.md's second test
+command), and only those blocks run there.
 """
 
 from __future__ import annotations
@@ -20,7 +25,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = ["README.md", "docs/quickstart.md"]
+PAGES = ["README.md", "docs/quickstart.md", "docs/agents.md", "docs/datasets.md",
+         "docs/envs/pusht.md", "docs/envs/ur3_block_push.md", "docs/envs/kitchen.md",
+         "docs/envs/real_robot.md", "docs/envs/robomimic.md", "docs/scaling.md"]
 #: Flag -> the value a test run uses (wall-clock and step budgets, episodes, demos).
 SHRINK = {"--minutes": "0.05", "--steps": "3", "--episodes": "2", "-n": "2",
           "--epochs": "1"}
@@ -37,13 +44,35 @@ SKIPPED = {
     "imle record": "mouse teleop needs a person at a window (the expert teleop is tested)",
     "python -c": "connects to the server above",
     "imle train ... --nproc": "a placeholder line (`...`); torchrun: test_distributed.py",
+    "torchrun": "two machines; tests/imle_agents/test_distributed.py runs torchrun on one",
+    "python -m venv": "the robomimic venv's install: README.md's second test command",
+    "python -m pytest": "the robomimic venv's tests: README.md's second test command",
+    "imle import-demos kitchen_complete-v0.hdf5": "D4RL's file is a download (no network "
+        "here); tests/imle_gym/test_offline_rl_formats.py imports one in its layout",
+    "imle import-demos D4RL/": "a Minari hub dataset (no network here); "
+        "tests/imle_gym/test_offline_rl_formats.py imports a local Minari dataset",
+}
+#: Python blocks that do not run in the test, by a line they hold, and why.
+SKIPPED_PY = {
+    'address="127.0.0.1:5555"': "connects to a server left running (tests/imle_gym/"
+                                "test_real_robot.py evaluates through the proxy)",
+    "lift/ph/low_dim_v141.hdf5": "robomimic's own download (no network here); "
+                                 "tests/imle_gym/test_robomimic_files.py loads its layout",
 }
 
 
-def blocks(page: str) -> list[tuple[str, str]]:
-    """(language, code) of every fenced block of ``page``."""
+def has_robosuite() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("robosuite") is not None
+
+
+def blocks(page: str) -> list[tuple[str, str, str]]:
+    """(language, tags, code) of every fenced block of ``page`` (```` ```bash robomimic ````:
+    language bash, tags robomimic)."""
     text = (ROOT / page).read_text()
-    return re.findall(r"```(\w*)\n(.*?)```", text, re.S)
+    return [(lang, tags.strip(), code)
+            for lang, tags, code in re.findall(r"```(\w*)([^\n]*)\n(.*?)```", text, re.S)]
 
 
 def commands(code: str) -> list[str]:
@@ -76,12 +105,24 @@ def shrunk_python(code: str) -> str:
     return code
 
 
-def steps(page: str) -> list[tuple[str, list[str] | str]]:
-    """What the page asks a reader to run: ("sh", argv), ("py", code), ("skip", why)."""
+def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str] | str]]:
+    """What the page asks a reader to run: ("sh", argv), ("py", code), ("skip", why).
+    ``robomimic``: whether this venv has robosuite (default: look); with it, only the
+    blocks tagged ``robomimic`` run, without it those are skipped."""
+    robomimic = has_robosuite() if robomimic is None else robomimic
     out = []
-    for language, code in blocks(page):
-        if language == "python":
-            out.append(("py", shrunk_python(code)))
+    session = ""  # a page's Python blocks continue one another, as in one interpreter
+    for language, tags, code in blocks(page):
+        if ("robomimic" in tags.split()) != robomimic:
+            why = ("robosuite's tasks run in the robomimic venv" if not robomimic else
+                   "the main venv runs it")
+            out.append(("skip", f"{code.strip()[:60]}: {why}"))
+        elif language == "python":
+            why = next((r for line, r in SKIPPED_PY.items() if line in code), None)
+            out.append(("skip", f"a Python block: {why}") if why else
+                       ("py", shrunk_python(session + code)))
+            if not why:
+                session += code + "\n"
         elif language in ("bash", "sh", ""):
             for command in commands(code):
                 why = skip_reason(command)
@@ -110,7 +151,8 @@ def test_every_command_of_the_page_runs(page, tmp_path):
         assert result.returncode == 0, (f"{page}: `{shown}` failed:\n"
                                         f"{result.stdout[-1500:]}\n{result.stderr[-3000:]}")
         ran += 1
-    assert ran >= 1  # something of the page ran
+    if not ran:
+        pytest.skip(f"{page}: every block of it is for the other venv or skipped by rule")
 
 
 def test_the_rules_cover_every_page_command_and_skip_for_a_reason():

@@ -6,7 +6,8 @@ each running its own agent) against the batched vector (one agent pass for every
 For each vector size, SB3's PPO (its defaults; ``n_steps`` 2,048 per env) learns for two
 rollouts on the checkpoint's env with a per-step residual, timed from the first reset
 to the end; env steps/s counts primitive env steps. The env alone (random actions, one
-process) is the ceiling.
+process) is the ceiling. Above :data:`MAX_PROCESSES` envs only the batched vector runs
+(each process of the other path loads torch and the agent: hundreds of MB apiece).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import numpy as np
 
 import imle_gym
 from imle_agents.bench.common import machine, markdown_table, write_results
+
+MAX_PROCESSES = 16
 
 
 def env_alone(env_id: str, env_kwargs: dict, steps: int) -> float:
@@ -74,9 +77,11 @@ def main() -> None:
     ceiling = env_alone(meta["env_id"], meta.get("env_kwargs") or {}, 5_000)
     rows, data = [], []
     for n in (int(x) for x in args.n_envs.split(",")):
-        per_env = ppo_speed(args.checkpoint, n, batched=False, n_steps=n_steps)
+        per_env = (ppo_speed(args.checkpoint, n, batched=False, n_steps=n_steps)
+                   if n <= MAX_PROCESSES else None)
         batched = ppo_speed(args.checkpoint, n, batched=True, n_steps=n_steps)
-        rows.append([str(n), f"{per_env:,.0f}", f"{batched:,.0f}", f"{batched / per_env:.1f}x"])
+        rows.append([str(n), f"{per_env:,.0f}" if per_env else "not run",
+                     f"{batched:,.0f}", f"{batched / per_env:.1f}x" if per_env else "-"])
         data.append({"n_envs": n, "per_env_processes": per_env, "batched": batched})
     table = markdown_table(["envs", "one ResidualEnv per process: env steps/s",
                             "batched vector: env steps/s", "ratio"], rows)
@@ -87,7 +92,8 @@ def main() -> None:
                   {"machine": machine(), "env_alone": ceiling, "runs": data,
                    "checkpoint": args.checkpoint, "n_steps": n_steps,
                    "median_ratio": float(np.median([d["batched"] / d["per_env_processes"]
-                                                    for d in data]))})
+                                                    for d in data if d["per_env_processes"]]
+                                                   or [np.nan]))})
 
 
 if __name__ == "__main__":
