@@ -131,10 +131,48 @@ def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str]
     return out
 
 
+#: Demos per shipped file in the scratch folder's ``datasets/`` (a shrink rule too: a
+#: command that renders, trains on or exports a shipped file takes this many).
+SMALL_DEMOS = 25
+
+
+def small_copy(src: Path, dst: Path, n: int) -> None:
+    """The first ``n`` demos of ``src``, its attributes, layout and masks, at ``dst``."""
+    import h5py
+    import numpy as np
+
+    with h5py.File(src, "r") as f, h5py.File(dst, "w") as g:
+        for key, value in f.attrs.items():
+            g.attrs[key] = value
+        data = g.create_group("data")
+        for key, value in f["data"].attrs.items():
+            data.attrs[key] = value
+        names = sorted(f["data"], key=lambda name: int(name.split("_")[-1]))[:n]
+        for name in names:
+            f.copy(f["data"][name], data, name)
+        data.attrs["total"] = sum(int(f["data"][name].attrs["num_samples"]) for name in names)
+        if "mask" in f:
+            mask = g.create_group("mask")
+            for key in f["mask"]:
+                kept = [m for m in f["mask"][key][()] if m.decode() in names]
+                mask.create_dataset(key, data=np.array(kept, dtype="S"))
+
+
+@pytest.fixture(scope="module")
+def small_datasets(tmp_path_factory) -> Path:
+    """``datasets/`` with :data:`SMALL_DEMOS` demos of every shipped file."""
+    out = tmp_path_factory.mktemp("datasets")
+    for src in (ROOT / "datasets").rglob("*.hdf5"):
+        dst = out / src.relative_to(ROOT / "datasets")
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        small_copy(src, dst, SMALL_DEMOS)
+    return out
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("page", PAGES)
-def test_every_command_of_the_page_runs(page, tmp_path):
-    (tmp_path / "datasets").symlink_to(ROOT / "datasets")
+def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
+    (tmp_path / "datasets").symlink_to(small_datasets)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     ran = 0
     for kind, what in steps(page):
