@@ -2,8 +2,13 @@
 paper's figure; the consistency comparison; success against training time.
 
 The paper's figures are in ``paper_table2.json`` beside this module (its source and
-metric are named in the file). A cell is "max / last-3": per run, the best success rate
-over its evaluations and the mean of its last three, each averaged over training seeds.
+metric are named in the file). A cell is "max / last-3": per run, the best value over
+its evaluations and the mean of its last three, each averaged over training seeds. The
+value is the success rate, except on Push-T (:data:`METRIC`): there it is the episode
+score (the best coverage / 0.95, clipped at 1), Diffusion Policy's Push-T metric, which
+the paper's evaluation code reports as its "success" (``test/mean_score``: the mean of
+each episode's best reward, which on the 0/1-reward tasks is the success rate); the
+runs keep Push-T's success (coverage above 95%) too.
 """
 
 from __future__ import annotations
@@ -31,9 +36,18 @@ OUR_DATA = {"pusht": "200 scripted-expert demos",
             "transport": "no shipped demos"}
 
 
-def max_last3(history: list[dict], row: str) -> tuple[float, float]:
-    """One run's best success over its evaluations, and the mean of the last three."""
-    rates = [entry["rows"][row]["success"] for entry in history]
+#: The value a task's cells report, where it is not the success rate.
+METRIC = {"pusht": "score"}
+
+
+def metric(task: str) -> str:
+    return METRIC.get(task, "success")
+
+
+def max_last3(history: list[dict], row: str, task: str = "") -> tuple[float, float]:
+    """One run's best value (:func:`metric`) over its evaluations, and the mean of the
+    last three."""
+    rates = [entry["rows"][row][metric(task)] for entry in history]
     return max(rates), float(np.mean(rates[-3:]))
 
 
@@ -47,7 +61,7 @@ def cells(runs: list[dict]) -> dict[tuple[str, str, str], dict]:
     for r in runs:
         for row in r["evaluations"][0]["rows"] if r["evaluations"] else []:
             grouped.setdefault((r["regime"], row, r["task"]), []).append(
-                (*max_last3(r["evaluations"], row), r["seed"]))
+                (*max_last3(r["evaluations"], row, r["task"]), r["seed"]))
     return {key: {"max": float(np.mean([m for m, _, _ in v])),
                   "last3": float(np.mean([last for _, last, _ in v])),
                   "seeds": sorted(s for _, _, s in v)} for key, v in grouped.items()}
@@ -81,7 +95,9 @@ def table(runs: list[dict], skipped: list[str]) -> str:
     machines = sorted({r["machine"]["cpu"] for r in runs})
     first = runs[0] if runs else {"evals": "-", "episodes": "-"}
     text += (
-        "\n\nOurs: success rate, max over evaluations / mean of the last 3, averaged over "
+        "\n\nOurs: success rate (Push-T: the episode score, Diffusion Policy's Push-T metric, "
+        "which the paper's evaluation reports as its success), max over evaluations / mean "
+        "of the last 3, averaged over "
         f"training seeds {seeds}; each run evaluated {first['evals']} times on "
         f"{first['episodes']} test episodes (seeds 100000+), evaluation time left out of "
         "the budget. Budgets: " + (", ".join(
@@ -146,7 +162,7 @@ def plot(path: Path, runs: list[dict]) -> None:
                         and r["evaluations"] and row in r["evaluations"][0]["rows"]]
                 if not here:
                     continue
-                curves = [[(e["train_minutes"], e["rows"][row]["success"])
+                curves = [[(e["train_minutes"], e["rows"][row][metric(task)])
                            for e in r["evaluations"]] for r in here]
                 n = min(len(c) for c in curves)
                 xs = np.mean([[p[0] for p in c[:n]] for c in curves], axis=0)
@@ -154,7 +170,7 @@ def plot(path: Path, runs: list[dict]) -> None:
                 ax.plot(xs, ys, style, marker="o", ms=3, color=f"C{i}",
                         label=f"{ROW_LABELS[row]}, {REGIME_LABELS[regime]}")
         ax.set_title(TASK_LABELS[task])
-        ax.set(xlabel="training minutes", ylabel="success", ylim=(0, 1))
+        ax.set(xlabel="training minutes", ylabel=metric(task), ylim=(0, 1))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     for ax in list(axes.flat)[len(tasks):]:

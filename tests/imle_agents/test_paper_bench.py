@@ -99,9 +99,11 @@ def test_a_demo_file_of_another_task_is_refused(tmp_path, monkeypatch):
               "--out", str(tmp_path))
 
 
-def fake_run(task, regime, method, seed, successes):
+def fake_run(task, regime, method, seed, successes, scores=None):
     evaluations = [{"step": 10 * (i + 1), "train_minutes": float(i + 1),
-                    "rows": {row: {"success": s[i]} for row, s in successes.items()}}
+                    "rows": {row: {"success": s[i],
+                                   **({"score": scores[row][i]} if scores else {})}
+                             for row, s in successes.items()}}
                    for i in range(len(next(iter(successes.values()))))]
     return {"task": task, "regime": regime, "method": method, "seed": seed,
             "budget": {"minutes": 4}, "evals": 4, "episodes": 50,
@@ -115,7 +117,9 @@ def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
                                                "imle_no_consistency": [0.1, 0.3, 0.3, 0.3]}),
             fake_run("can", "20", "imle", 1, {"imle": [0.4, 0.4, 0.4, 0.4],
                                                "imle_no_consistency": [0.3, 0.3, 0.3, 0.3]}),
-            fake_run("can", "full", "diffusion", 0, {"diffusion": [0.9, 1.0, 0.9, 0.8]})]
+            fake_run("can", "full", "diffusion", 0, {"diffusion": [0.9, 1.0, 0.9, 0.8]}),
+            fake_run("pusht", "full", "flow", 0, {"flow": [0.0, 0.02, 0.04, 0.0]},
+                     scores={"flow": [0.3, 0.6, 0.5, 0.4]})]
     for r in runs:
         paper.write_json(folder / f"{r['task']}_{r['regime']}_{r['method']}_seed{r['seed']}.json",
                          r)
@@ -124,6 +128,7 @@ def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
     assert "0.50/0.45 (0.50/0.41)" in text  # IMLE, Can, 20 demos: ours (paper)
     assert "0.30/0.30 (0.44/0.40)" in text
     assert "1.00/0.90 (0.99/0.98)" in text  # Diffusion, Can, all demos
+    assert "0.60/0.50 (0.36/0.34)" in text  # Push-T: the episode score, as the paper's
     assert "not run (-)" in text  # Kitchen has no 20-demo block in the paper
     assert "training seeds [0, 1]" in text and "test cpu" in text and "can 4 min" in text
     assert "Not run here: lift needs robosuite" in text
