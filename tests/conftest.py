@@ -37,6 +37,26 @@ def wait_until(condition, timeout: float = 30.0, poll: float = 0.01) -> bool:
     return True
 
 
+@pytest.fixture
+def robot_servers():
+    """``start(driver, token, lockstep=True, **kwargs)``: a RobotServer on a free
+    loopback port in a thread; every one started is stopped after the test."""
+    from imle_gym.real import RobotServer
+
+    servers = []
+
+    def start(driver, token, lockstep=True, **kwargs):
+        server = RobotServer(driver, bind="127.0.0.1:0", token=token, lockstep=lockstep,
+                             **kwargs)
+        server.start_thread()
+        servers.append(server)
+        return server
+
+    yield start
+    for server in servers:
+        server.stop()
+
+
 @pytest.fixture(scope="session")
 def pusht_demos():
     from imle_gym import demos

@@ -17,7 +17,7 @@ from lerobot.teleoperators import Teleoperator, TeleoperatorConfig  # noqa: E402
 
 from imle_gym.envs.real_robot import RealRobotEnv  # noqa: E402
 from imle_gym.errors import InvalidInput  # noqa: E402
-from imle_gym.real import RobotServer, load_driver  # noqa: E402
+from imle_gym.real import load_driver  # noqa: E402
 
 TOKEN = "test-token-0123"
 MOTORS = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_yaw",
@@ -79,19 +79,14 @@ class ScriptedLeader(Teleoperator):
 
 
 @pytest.fixture
-def served():
-    servers = []
+def served(robot_servers):
+    """Serve lerobot-robot-dummy with the given driver options."""
 
     def start(**options):
-        driver = load_driver("lerobot:dummy_follower", silent=True, **options)
-        server = RobotServer(driver, bind="127.0.0.1:0", token=TOKEN, lockstep=True)
-        server.start_thread()
-        servers.append(server)
-        return server
+        return robot_servers(load_driver("lerobot:dummy_follower", silent=True, **options),
+                             TOKEN)
 
-    yield start
-    for server in servers:
-        server.stop()
+    return start
 
 
 def test_a_lerobot_robot_passes_check_env_through_the_proxy(served):

@@ -18,7 +18,6 @@ from imle_gym.errors import InvalidInput
 from imle_gym.real import (
     RobotConnectionError,
     RobotRefused,
-    RobotServer,
     SafetyLimits,
     SimDriver,
     UnsafeAction,
@@ -31,21 +30,14 @@ TOKEN = "test-token-0123"
 
 
 @pytest.fixture
-def serve():
+def serve(robot_servers):
     """Start SimDriver servers in threads; stop them after the test."""
-    servers = []
 
     def start(**kwargs):
-        kwargs.setdefault("lockstep", True)
         driver = kwargs.pop("driver", None) or SimDriver("imle/PushT-v0")
-        server = RobotServer(driver, bind="127.0.0.1:0", token=TOKEN, **kwargs)
-        server.start_thread()
-        servers.append(server)
-        return server
+        return robot_servers(driver, TOKEN, **kwargs)
 
-    yield start
-    for server in servers:
-        server.stop()
+    return start
 
 
 def connect(server, **kwargs) -> RealRobotEnv:
