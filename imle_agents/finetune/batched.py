@@ -12,11 +12,10 @@ the vector's processes compete for the cores; here it is one pass for the batch.
 from __future__ import annotations
 
 import numpy as np
-import torch
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from imle_agents.finetune.residual import BaseActor, corrected, normalised_actions
+from imle_agents.finetune.residual import BaseActor, corrected
 from imle_gym.errors import InvalidInput
 
 
@@ -60,20 +59,9 @@ class BatchedResidualVecEnv(VecEnvWrapper):
                                                    episode_start=starts, deterministic=True)
         return actions
 
-    @torch.no_grad()
     def rl_observation(self, obs, base: np.ndarray):
         """RL observations of a batch (``obs`` as the VecEnv gives it)."""
-        low, high = self.actor.low, self.actor.high
-        base_n = normalised_actions(base, low, high)
-        norms = self.actor.norms
-        if not isinstance(obs, dict):
-            x = norms["obs"].normalize(torch.as_tensor(np.asarray(obs)).float()).numpy()
-            return np.concatenate([x.astype(np.float32), base_n], axis=-1)
-        out = {k: np.asarray(v) for k, v in obs.items()}
-        for k in self.actor.vector_keys:
-            out[k] = norms[k].normalize(torch.as_tensor(out[k]).float()).numpy()
-        out["base_action"] = base_n
-        return out
+        return self.actor.observation(obs, base)
 
     def reset(self):
         obs = self.venv.reset()

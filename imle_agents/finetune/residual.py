@@ -73,10 +73,11 @@ class BaseActor:
 
     @torch.no_grad()
     def observation(self, obs, base: np.ndarray):
+        """The RL observation of one env, or of a batch (leading axis on every part)."""
         base_n = normalised_actions(base, self.low, self.high)
         if not self.is_dict:
             x = self.norms["obs"].normalize(torch.as_tensor(np.asarray(obs)).float()).numpy()
-            return np.concatenate([x.astype(np.float32), base_n])
+            return np.concatenate([x.astype(np.float32), base_n], axis=-1)
         out = {k: np.asarray(v) for k, v in obs.items()}
         for k in self.vector_keys:
             out[k] = self.norms[k].normalize(torch.as_tensor(out[k]).float()).numpy()

@@ -123,7 +123,6 @@ class LeRobotDriver(RobotDriver):
                 cam: spaces.Box(0, 255, shape, np.uint8) for cam, shape in self.cameras.items()}})
         else:
             self.obs_key, self.observation_space = "state", vector
-        self.robot_type = robot_type
         self.robot.connect()
         self._last: dict[str, Any] = {}
 

@@ -23,6 +23,7 @@ from gymnasium import spaces
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from imle_agents import IMLEAgent
+from imle_agents.common.observations import default_policy
 from imle_agents.common.policy import BOX_KEY, is_image
 from imle_gym.demos.lerobot_format import lerobot_feature
 from imle_gym.errors import InvalidInput, refuse_to_overwrite
@@ -116,11 +117,9 @@ def lerobot_to_agent(pretrained: str | Path, out: str | Path, env_id: str | None
         obs_spaces = theirs
     observation_space = (obs_spaces[BOX_KEY] if list(obs_spaces) == [BOX_KEY]
                          else spaces.Dict(obs_spaces))
-    alias = ("MultiInputPolicy" if isinstance(observation_space, spaces.Dict) else
-             "CnnPolicy" if is_image(observation_space) else "MlpPolicy")
-    agent_config = config.agent_config()
-    agent = IMLEAgent(alias, observation_space=observation_space, action_space=action_space,
-                      device="cpu", **{k: v for k, v in agent_config.to_dict().items()})
+    agent = IMLEAgent(default_policy(observation_space), observation_space=observation_space,
+                      action_space=action_space, device="cpu",
+                      **config.agent_config().to_dict())
     state = policy.model.state_dict()
     agent.policy.load_state_dict(state)
     agent.ema.averaged.load_state_dict(state)
