@@ -1,16 +1,17 @@
 """Every command and Python snippet of the docs runs as written, with its budgets
-shrunk by rule: README.md, docs/quickstart.md, docs/agents.md, docs/datasets.md and the
-env pages (:data:`PAGES`). Not yet covered: docs/finetune.md and docs/benchmarks.md,
-whose commands are the recipes of hour-long measurements on checkpoints other suites
-make; docs/envs/lerobot.md runs in the LeRobot venv
-(plugins/lerobot_policy_imle/tests/test_plugin.py).
+shrunk by rule: README.md and every page of docs/ (:data:`PAGES`); docs/envs/lerobot.md
+runs in the LeRobot venv (plugins/lerobot_policy_imle/tests/test_plugin.py).
 
 Each page's blocks run in order in one scratch folder that sees the checkout's
 ``datasets/`` (so a command may use what an earlier one wrote, as a reader would). What
 cannot run here is in :data:`SKIPPED` / :data:`SKIPPED_PY`, each with its reason; a
 command that matches no rule and fails, fails the test. A block tagged ```` ```bash
-robomimic ```` needs robosuite: it runs in the robomimic venv (README.md's second test
-command), and only those blocks run there.
+robomimic ```` needs robosuite, as does a line that starts with ``.venv-robomimic/bin/``:
+they run in the robomimic venv (README.md's second test command), and only they run
+there. Checkpoints that hour-long suites write and a page then reads
+(:data:`MADE_ELSEWHERE`) are stood in for by a 3-step agent of the same task; a line
+that repeats an earlier one of its page with other methods, seeds or folder runs once,
+and a suite's list of tasks or methods runs its first.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import re
 import shlex
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import pytest
@@ -27,12 +29,43 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = ["README.md", "docs/quickstart.md", "docs/agents.md", "docs/datasets.md",
          "docs/envs/pusht.md", "docs/envs/ur3_block_push.md", "docs/envs/kitchen.md",
-         "docs/envs/real_robot.md", "docs/envs/robomimic.md", "docs/scaling.md"]
-#: Flag -> the value a test run uses (wall-clock and step budgets, episodes, demos).
+         "docs/envs/real_robot.md", "docs/envs/robomimic.md", "docs/scaling.md",
+         "docs/finetune.md", "docs/benchmarks.md"]
+#: Flag -> the value a test run uses (wall-clock, step and env-step budgets, episodes,
+#: demos, evaluations, training seeds).
 SHRINK = {"--minutes": "0.05", "--steps": "3", "--episodes": "2", "-n": "2",
-          "--epochs": "1"}
-#: Python keyword -> value, for the snippets.
-SHRINK_PY = {"n_steps": "3", "n_episodes": "2"}
+          "--epochs": "1", "--env-steps": "800", "--eval-freq": "800",
+          "--eval-episodes": "2", "--evals": "2", "--seeds": "0"}
+#: Flags whose value is a list of tasks or of a suite's methods keep its first (each is
+#: a run of the same machinery; the baselines train and act in tests of their own).
+FIRST_ITEM = ("--tasks", "--methods")
+#: Flags a command gets where it has no budget, by how it starts: the main job's 11
+#: minutes, the Table II grid's per-task budgets, fine-tuning's 2,000-step warm start
+#: (one wrapper step: an episode for ``--method episode``) and 50-episode evaluations.
+ADDED = {("imle", "demo"): {"--minutes": SHRINK["--minutes"], "--episodes": "2"},
+         ("imle", "bench", "paper"): {"--minutes": SHRINK["--minutes"], "--evals": "2",
+                                      "--episodes": "2"},
+         ("imle", "bench", "wallclock"): {"--episodes": "2"},  # 50 test episodes a method
+         ("imle", "finetune"): {"--warm-start": "1", "--eval-episodes": "2"}}
+BUDGETS = ("--minutes", "--steps")  # a line with one of these keeps its own
+#: A placeholder value the docs write for the reader to choose -> the one a test uses
+#: (``DIR``: a folder of the line's own, so two lines with it do not share one).
+PLACEHOLDERS = {"S": "0", "DIR": "runs/dir_{line}"}
+#: Python keyword -> value, for the snippets; and SB3's positional ``learn(N)``.
+SHRINK_PY = {"n_steps": "3", "n_episodes": "2", "total_timesteps": "64"}
+SB3_LEARN = (r"\.learn\([\d_]+\)", ".learn(64)")
+#: Checkpoints a page reads that an hour-long suite writes -> the demos of their task:
+#: ``imle bench finetune-pusht`` (bc_20, bc_200) and ``imle bench wallclock --task ur3
+#: --save-agents`` at 20 and 60 minutes; the Can agent of docs/agents.md's robomimic run.
+MADE_ELSEWHERE = {
+    "results/finetune_pusht/bc_20.zip": "datasets/pusht/pusht_expert_200.hdf5",
+    "results/finetune_pusht/bc_200.zip": "datasets/pusht/pusht_expert_200.hdf5",
+    **{f"results/bench_amd/wallclock_ur3{dart}/imle_{m}min_seed0.zip":
+       "datasets/ur3_block_push/ur3_dart_200.hdf5" for dart in ("", "_dart") for m in (20, 60)},
+    "results/can_imle/agent.zip": "datasets/robomimic/can_expert_200.hdf5",
+}
+#: Flags whose values a repeated line may change and still be the same line to test.
+REPEAT_FLAGS = ("--methods", "--seeds", "--out", "--regimes")
 #: Commands that do not run in the test, by how they start, and why.
 SKIPPED = {
     "python3 -m venv": "the install commands: CI runs them, each in a venv of its own",
@@ -51,6 +84,15 @@ SKIPPED = {
         "here); tests/imle_gym/test_offline_rl_formats.py imports one in its layout",
     "imle import-demos D4RL/": "a Minari hub dataset (no network here); "
         "tests/imle_gym/test_offline_rl_formats.py imports a local Minari dataset",
+    "imle bench paper --resume": "the whole Table II grid (days on a CPU); its parts, "
+        "lines of the same command, run",
+    "imle bench paper --steps": "a GPU (--device cuda); the same grid runs on the CPU",
+    "imle finetune results/can_imle/": "robosuite's Can: the same methods as the Push-T "
+        "and UR3 lines, which run; a Can episode that the 3-step stand-in fails costs 9 s, "
+        "over a minute a line",
+    ".venv-robomimic/bin/imle bench paper": "the grid's robosuite part: the same command "
+        "as its Push-T and Kitchen lines, which run; a robosuite policy that fails costs "
+        "9 s a test episode (400 steps), some minutes for the six runs of one task",
 }
 #: Python blocks that do not run in the test, by a line they hold, and why.
 SKIPPED_PY = {
@@ -82,27 +124,52 @@ def commands(code: str) -> list[str]:
             if line.strip() and not line.lstrip().startswith("#")]
 
 
+ROBOMIMIC_VENV_BIN = ".venv-robomimic/bin/"
+
+
 def skip_reason(command: str) -> str | None:
     for start, reason in SKIPPED.items():
-        if command.startswith(start) or (start.endswith("--nproc") and "--nproc" in command):
+        if command.startswith(start) or command.removeprefix(ROBOMIMIC_VENV_BIN).startswith(
+                start) or (start.endswith("--nproc") and "--nproc" in command):
             return reason
     return None
 
 
 def shrunk(argv: list[str]) -> list[str]:
-    out = list(argv)
+    line = f"{zlib.crc32(' '.join(argv).encode()):08x}"
+    out = [PLACEHOLDERS.get(arg, arg).format(line=line) for arg in argv]
     for i, arg in enumerate(out[:-1]):
         if arg in SHRINK:
             out[i + 1] = SHRINK[arg]
-    if out[:2] == ["imle", "demo"] and "--minutes" not in out:  # the main job's 11 minutes
-        out += ["--minutes", SHRINK["--minutes"], "--episodes", SHRINK["--episodes"]]
+        elif arg in FIRST_ITEM:
+            out[i + 1] = out[i + 1].split(",")[0]
+    for start, flags in ADDED.items():
+        has_budget = any(flag in out for flag in BUDGETS)
+        if tuple(out[:len(start)]) == start:
+            out += [part for flag, value in flags.items() if flag not in out and not (
+                flag in BUDGETS and has_budget) for part in (flag, value)]
     return out
+
+
+def repeat_key(argv: list[str]) -> tuple[str, ...]:
+    """What a line is, for telling repeats apart: its words without the values of
+    :data:`REPEAT_FLAGS` (a suite rerun with other methods, seeds or folder) and without
+    ``--resume``/``--save-agents``."""
+    key, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg in REPEAT_FLAGS:
+            skip = True
+        elif arg not in ("--resume", "--save-agents"):
+            key.append(arg)
+    return tuple(key)
 
 
 def shrunk_python(code: str) -> str:
     for key, value in SHRINK_PY.items():
         code = re.sub(rf"\b{key}=[\d_]+", f"{key}={value}", code)
-    return code
+    return re.sub(*SB3_LEARN, code)
 
 
 def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str] | str]]:
@@ -110,24 +177,32 @@ def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str]
     ``robomimic``: whether this venv has robosuite (default: look); with it, only the
     blocks tagged ``robomimic`` run, without it those are skipped."""
     robomimic = has_robosuite() if robomimic is None else robomimic
-    out = []
+    other_venv = ("robosuite's tasks run in the robomimic venv" if not robomimic else
+                  "the main venv runs it")
+    out, seen = [], set()
     session = ""  # a page's Python blocks continue one another, as in one interpreter
     for language, tags, code in blocks(page):
-        if ("robomimic" in tags.split()) != robomimic:
-            why = ("robosuite's tasks run in the robomimic venv" if not robomimic else
-                   "the main venv runs it")
-            out.append(("skip", f"{code.strip()[:60]}: {why}"))
-        elif language == "python":
+        tagged = "robomimic" in tags.split()
+        if language == "python":
             why = next((r for line, r in SKIPPED_PY.items() if line in code), None)
+            if tagged != robomimic:
+                why = other_venv
             out.append(("skip", f"a Python block: {why}") if why else
                        ("py", shrunk_python(session + code)))
             if not why:
                 session += code + "\n"
         elif language in ("bash", "sh", ""):
             for command in commands(code):
-                why = skip_reason(command)
-                out.append(("skip", f"{command}: {why}") if why else
-                           ("sh", shrunk(shlex.split(command))))
+                needs_robosuite = tagged or command.startswith(ROBOMIMIC_VENV_BIN)
+                why = other_venv if needs_robosuite != robomimic else skip_reason(command)
+                argv = shrunk(shlex.split(command.removeprefix(ROBOMIMIC_VENV_BIN)))
+                if not why and repeat_key(argv) in seen:
+                    why = "an earlier line of the page with other methods, seeds or folder"
+                if why:
+                    out.append(("skip", f"{command}: {why}"))
+                else:
+                    seen.add(repeat_key(argv))
+                    out.append(("sh", argv))
     return out
 
 
@@ -169,6 +244,20 @@ def small_datasets(tmp_path_factory) -> Path:
     return out
 
 
+def stand_in(folder: Path, path: str, env: dict) -> None:
+    """A 3-step agent of the task of :data:`MADE_ELSEWHERE`'s ``path``, where the page
+    reads that checkpoint and nothing of the page has written it."""
+    target = folder / path
+    if target.exists():
+        return
+    out = folder / "stand_ins" / target.stem
+    subprocess.run([sys.executable, "-m", "imle_agents.cli", "train", "--demos",
+                    MADE_ELSEWHERE[path], "--steps", "3", "--out", str(out), "--overwrite"],
+                   cwd=folder, env=env, check=True, capture_output=True, timeout=300)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    (out / "agent.zip").rename(target)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("page", PAGES)
 def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
@@ -183,6 +272,8 @@ def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
         else:
             assert what[0] == "imle", f"{page}: not an imle command: {what}"
             argv = [sys.executable, "-m", "imle_agents.cli", *what[1:]]
+            for path in set(what) & set(MADE_ELSEWHERE):
+                stand_in(tmp_path, path, env)
         result = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True,
                                 timeout=600)
         shown = " ".join(what) if kind == "sh" else "a Python block"
@@ -206,4 +297,10 @@ def test_the_rules_cover_every_page_command_and_skip_for_a_reason():
                 assert ": " in what
     assert shrunk(["imle", "demo", "--out", "d"])[-4:] == ["--minutes", "0.05",
                                                            "--episodes", "2"]
+    assert shrunk(["imle", "finetune", "a.zip", "--seed", "S"])[3:5] == ["--seed", "0"]
     assert shrunk_python("agent.learn(f, n_steps=5_000)") == "agent.learn(f, n_steps=3)"
+    assert shrunk_python("SAC(p, env).learn(25_000)") == "SAC(p, env).learn(64)"
+    # A suite rerun with other methods and seeds is one line to test; another task is not.
+    lines = [shlex.split(f"imle bench wallclock --task {task} --methods {m} --seeds {s}")
+             for task, m, s in (("ur3", "imle", "0"), ("ur3", "flow", "1"), ("pusht", "imle", "0"))]
+    assert len({repeat_key(shrunk(line)) for line in lines}) == 2

@@ -85,7 +85,14 @@ def policies(method: str) -> list[tuple[str, bool | None]]:
     return [(method, None)]
 
 
-def scorer(method: str, episodes: int):
+#: Tasks whose env steps cost more than the policy (robosuite runs its controller at each
+#: of 25 substeps a step: about 45 Lift steps a second on one AMD EPYC core, so 100
+#: failed Square episodes take 15 minutes): their evaluations step the envs in worker
+#: processes, the same episodes, on the cores the trainer leaves idle meanwhile.
+SLOW_ENVS = ("kitchen", "lift", "can", "square", "toolhang", "transport")
+
+
+def scorer(method: str, episodes: int, async_envs: bool = False):
     """``agent -> {row: figures}`` on the test seeds, for every row of ``method``."""
 
     def score(agent) -> dict:
@@ -93,7 +100,8 @@ def scorer(method: str, episodes: int):
         for row, consistency in policies(method):
             if consistency is not None:
                 agent.config.consistency = consistency
-            result = evaluate(agent, n_episodes=episodes, progress_bar=False)
+            result = evaluate(agent, n_episodes=episodes, progress_bar=False,
+                              async_envs=async_envs)
             rows[row] = {"success": result.success_rate, "score": result.score,
                          "mean_return": float(result.returns.mean()),
                          **result.tasks_reached()}
@@ -228,7 +236,7 @@ def run(task: str, regime: str, method: str, seed: int, demos: DemoDataset, budg
         write_json(partial.with_suffix(".json"), {**record, "train_minutes":
                    last["train_minutes"], "evaluations": callback.history})
 
-    callback = TimedEvalCallback(scorer(method, settings["episodes"]), **every,
+    callback = TimedEvalCallback(scorer(method, settings["episodes"], task in SLOW_ENVS), **every,
                                  done_minutes=done, history=history, after_each=save_part)
     left_minutes = None if minutes is None else minutes - done
     left_steps = None if steps is None else steps - agent.num_steps

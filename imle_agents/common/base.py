@@ -78,7 +78,7 @@ class BaseAgent:
         """
         :param policy: ``"MlpPolicy"`` (vector obs), ``"CnnPolicy"`` (one image) or
             ``"MultiInputPolicy"`` (Dict of images and vectors).
-        :param env: an env to take the spaces (and env id, for evaluation) from.
+        :param env: an env, or its id, to take the spaces (and env id, for evaluation) from.
         :param observation_space: the observation space, when no env is given.
         :param action_space: the action space (a 1-D Box), when no env is given.
         :param seed: seeds weights, training batches and latent draws.
@@ -88,6 +88,11 @@ class BaseAgent:
         :param config: keys of the agent's config dataclass (see ``config_class``).
         """
         self.env_id, self.env_kwargs = None, {}
+        if isinstance(env, str):  # an env id, as Stable-Baselines3 takes one
+            import imle_gym  # registers the imle/ ids
+
+            env = imle_gym.make(env)
+            env.close()  # only its spaces and spec are read
         if env is not None:
             observation_space = observation_space or env.observation_space
             action_space = action_space or env.action_space
@@ -235,6 +240,7 @@ class BaseAgent:
         elif not isinstance(demos, demo_store.DemoDataset):
             raise InvalidConfig("demos must be a file path or a DemoDataset, got "
                                 f"{type(demos).__name__}")
+        inputs.refuse_other_robomimic_task(self.env_id, demos.env_id)
         self.demo_keys = inputs.match_demo_keys(self.obs_spaces, self.action_space, demos,
                                                 self.config.obs_key, self.demo_keys)
         if not self.policy.fitted and self.env_id is None and demos.env_id:

@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from imle_agents.common.policy import BOX_KEY, is_image
 from imle_gym import demos as demo_store
+from imle_gym import robomimic_tasks
 from imle_gym.errors import InvalidInput, MissingKey
 
 #: Policy aliases as in SB3: which kind of observation space each one takes.
@@ -134,3 +135,14 @@ def match_demo_keys(obs_spaces: dict[str, spaces.Space], action_space: spaces.Bo
         raise InvalidInput(f"these demos map to keys {keys}, the agent was trained on "
                            f"{previous}")
     return keys
+
+
+def refuse_other_robomimic_task(agent_env: str | None, demos_env: str | None) -> None:
+    """Demos of one robomimic task given to an agent of another: their observations can
+    even share a shape (Can and Square both have 23 numbers), so the error names both
+    tasks before any shape check could pass them or blame a key."""
+    tasks = robomimic_tasks.TASKS
+    if agent_env in tasks and demos_env in tasks and agent_env != demos_env:
+        raise InvalidInput(f"these demos are of {demos_env}, and this agent acts in "
+                           f"{agent_env}: train an agent of {demos_env} on them, or pass "
+                           f"demos of {agent_env}")

@@ -55,6 +55,15 @@ def test_policy_alias_must_match_the_space():
         IMLEAgent("MlpPolicy", gym.make("imle/PushT-v0"), pred_horizon=6, action_horizon=8)
 
 
+def test_an_env_id_stands_for_its_env_as_in_sb3():
+    by_id = IMLEAgent("MlpPolicy", "imle/PushT-v0", **TINY)
+    env = gym.make("imle/PushT-v0")
+    assert by_id.env_id == "imle/PushT-v0"
+    assert by_id.observation_space == env.observation_space
+    with pytest.raises(gym.error.UnregisteredEnv, match="imle_gym provides"):
+        IMLEAgent("MlpPolicy", "imle/PushT-v9", **TINY)
+
+
 def test_normaliser_maps_constant_dims_to_zero():
     data = np.array([[0.0, 5.0, 2.0], [10.0, 5.0, 4.0]])
     norm = MinMaxNormalizer.fit(data)

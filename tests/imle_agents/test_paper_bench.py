@@ -55,8 +55,8 @@ def test_a_cut_run_resumes_from_its_last_evaluation(tmp_path, monkeypatch):
             "--evals", "2", "--episodes", "2", "--out", str(out)]
     real_scorer, calls = paper.scorer, []
 
-    def cut_at_second(method, episodes):
-        score = real_scorer(method, episodes)
+    def cut_at_second(method, episodes, async_envs):
+        score = real_scorer(method, episodes, async_envs)
 
         def scored(agent):
             calls.append(agent.num_steps)

@@ -92,6 +92,19 @@ def test_experts_succeed_and_replay(env_id, seeds):
     report = replay(ds, 0)
     assert report.recorded_success and report.replayed_success
     assert report.steps == len(episodes[0])
+    assert report.max_state_error == 0.0  # the controllers' nullspace pose is restored too
+
+
+def test_demos_of_another_robomimic_task_are_refused_by_name():
+    from imle_agents import IMLEAgent
+    from imle_gym.errors import InvalidInput
+
+    square = demos.DemoDataset([run_episode("imle/Square-v0", 0)],
+                               {"env_name": "imle/Square-v0", "type": 2,
+                                "env_kwargs": {"obs_type": "state"}})
+    agent = IMLEAgent("MlpPolicy", "imle/Can-v0")  # Can's and Square's states are both 23
+    with pytest.raises(InvalidInput, match="of imle/Square-v0, and this agent acts in imle/Can"):
+        agent.learn(square, n_steps=1)
 
 
 def test_make_from_a_robomimic_file_converts_its_controller(tmp_path):

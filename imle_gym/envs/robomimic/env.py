@@ -221,8 +221,10 @@ class RobomimicEnv(gym.Env):
     def _restore_state(self, state: np.ndarray) -> dict[str, np.ndarray]:
         """Set the simulator to a robomimic ``states`` row; returns raw observations.
 
-        A row holds time, qpos and qvel, not the grippers' commands, which are set to
-        their episode-start value: replay from an episode's first state is exact."""
+        A row holds time, qpos and qvel, not the grippers' commands (set to their
+        episode-start value) nor the pose the OSC's nullspace pulls the arm towards
+        (robosuite takes it from the arm at reset; set to the restored arm's pose, as a
+        reset there would): replay from an episode's first state is then exact."""
         state = np.asarray(state, dtype=np.float64)
         expected = self._env.sim.get_state().flatten().shape
         if state.shape != expected:
@@ -232,6 +234,10 @@ class RobomimicEnv(gym.Env):
         self._env.sim.forward()
         self._reset_grippers()
         self._refresh_controllers()
+        qpos = self._env.sim.data.qpos
+        for robot in self._env.robots:
+            for controller in robot.composite_controller.part_controllers.values():
+                controller.update_initial_joints(qpos[controller.qpos_index])
         return self._env._get_observations(force_update=True)
 
     def observation_at(self, state: np.ndarray):
