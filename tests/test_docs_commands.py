@@ -1,6 +1,8 @@
 """Every command and Python snippet of the docs runs as written, with its budgets
-shrunk by rule: README.md and every page of docs/ (:data:`PAGES`); docs/envs/lerobot.md
-runs in the LeRobot venv (plugins/lerobot_policy_imle/tests/test_plugin.py).
+shrunk by rule: README.md and every page of docs/ (:data:`PAGES`; docs/finetune.md and
+docs/benchmarks.md, :data:`COSTLY_PAGES`, only with ``IMLE_DOCS_ALL_PAGES=1``, for
+time); docs/envs/lerobot.md runs in the LeRobot venv
+(plugins/lerobot_policy_imle/tests/test_plugin.py).
 
 Each page's blocks run in order in one scratch folder that sees the checkout's
 ``datasets/`` (so a command may use what an earlier one wrote, as a reader would). What
@@ -29,8 +31,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = ["README.md", "docs/quickstart.md", "docs/agents.md", "docs/datasets.md",
          "docs/envs/pusht.md", "docs/envs/ur3_block_push.md", "docs/envs/kitchen.md",
-         "docs/envs/real_robot.md", "docs/envs/robomimic.md", "docs/scaling.md",
-         "docs/finetune.md", "docs/benchmarks.md"]
+         "docs/envs/real_robot.md", "docs/envs/robomimic.md", "docs/scaling.md"]
+#: Pages whose shrunk commands pass (2026-12-21, AMD EPYC) but cost about 9 minutes
+#: together, which the suite's 30-minute bound cannot take yet: the rules test checks
+#: every command of them, and ``IMLE_DOCS_ALL_PAGES=1`` runs them too.
+COSTLY_PAGES = ["docs/finetune.md", "docs/benchmarks.md"]
+RUN_PAGES = PAGES + (COSTLY_PAGES if os.environ.get("IMLE_DOCS_ALL_PAGES") else [])
 #: Flag -> the value a test run uses (wall-clock, step and env-step budgets, episodes,
 #: demos, evaluations, training seeds).
 SHRINK = {"--minutes": "0.05", "--steps": "3", "--episodes": "2", "-n": "2",
@@ -259,7 +265,7 @@ def stand_in(folder: Path, path: str, env: dict) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("page", PAGES)
+@pytest.mark.parametrize("page", RUN_PAGES)
 def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
     (tmp_path / "datasets").symlink_to(small_datasets)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -287,7 +293,7 @@ def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
 def test_the_rules_cover_every_page_command_and_skip_for_a_reason():
     """Each command is run (shrunk), or skipped with its reason; a budget flag found in a
     command is always shrunk."""
-    for page in PAGES:
+    for page in PAGES + COSTLY_PAGES:
         for kind, what in steps(page):
             if kind == "sh":
                 for flag, value in SHRINK.items():
