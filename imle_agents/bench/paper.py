@@ -86,9 +86,9 @@ def policies(method: str) -> list[tuple[str, bool | None]]:
 
 
 #: Tasks whose env steps cost more than the policy (robosuite runs its controller at each
-#: of 25 substeps a step: about 45 Lift steps a second on one AMD EPYC core, so 100
-#: failed Square episodes take 15 minutes): their evaluations step the envs in worker
-#: processes, the same episodes, on the cores the trainer leaves idle meanwhile.
+#: of 25 substeps a step: about 45 Lift steps a second on one AMD EPYC core; one Square
+#: evaluation took 17 minutes in process, docs/benchmarks.md): their evaluations step
+#: the envs in worker processes, the same episodes, on the cores the trainer leaves idle.
 SLOW_ENVS = ("kitchen", "lift", "can", "square", "toolhang", "transport")
 
 
