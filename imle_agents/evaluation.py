@@ -152,10 +152,23 @@ def evaluate(
             bar.update(count)
     finally:
         bar.close()
-        envs.close()
+        _close(envs)
     return EvalResult(np.array(scores), np.array(successes), np.array(lengths),
                       [seed + i for i in range(n_episodes)], frames, np.array(returns),
                       tasks if any(t is not None for t in tasks) else None)
+
+
+def _close(envs) -> None:
+    """Close the vector env; a worker process that is already gone (seen once on CI:
+    a Kitchen worker's pipe reset at close, after every episode had been scored) is
+    terminated instead of failing an evaluation whose results are all in hand."""
+    try:
+        envs.close()
+    except (ConnectionResetError, BrokenPipeError, EOFError):
+        for process in getattr(envs, "processes", []):
+            if process.is_alive():
+                process.terminate()
+            process.join()
 
 
 def _frames(envs, indices: list[int]) -> dict[int, np.ndarray]:

@@ -1,11 +1,10 @@
 """Every command and Python snippet of the docs runs as written, with its budgets
-shrunk by rule: README.md and every page of docs/ (:data:`PAGES`; docs/finetune.md and
-docs/benchmarks.md, :data:`COSTLY_PAGES`, only with ``IMLE_DOCS_ALL_PAGES=1``, for
-time); docs/envs/lerobot.md runs in the LeRobot venv
-(plugins/lerobot_policy_imle/tests/test_plugin.py).
+shrunk by rule: README.md and every page of docs/ (:data:`PAGES`); docs/envs/lerobot.md
+runs in the LeRobot venv (plugins/lerobot_policy_imle/tests/test_plugin.py).
 
 Each page's blocks run in order in one scratch folder that sees the checkout's
-``datasets/`` (so a command may use what an earlier one wrote, as a reader would). What
+``datasets/`` (so a command may use what an earlier one wrote, as a reader would); its
+Python blocks share one interpreter (:class:`PythonSession`), as a reader's do. What
 cannot run here is in :data:`SKIPPED` / :data:`SKIPPED_PY`, each with its reason; a
 command that matches no rule and fails, fails the test. A block tagged ```` ```bash
 robomimic ```` needs robosuite, as does a line that starts with ``.venv-robomimic/bin/``:
@@ -31,27 +30,28 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = ["README.md", "docs/quickstart.md", "docs/agents.md", "docs/datasets.md",
          "docs/envs/pusht.md", "docs/envs/ur3_block_push.md", "docs/envs/kitchen.md",
-         "docs/envs/real_robot.md", "docs/envs/robomimic.md", "docs/scaling.md"]
-#: Pages whose shrunk commands pass (2026-12-21, AMD EPYC) but cost about 9 minutes
-#: together, which the suite's 30-minute bound cannot take yet: the rules test checks
-#: every command of them, and ``IMLE_DOCS_ALL_PAGES=1`` runs them too.
-COSTLY_PAGES = ["docs/finetune.md", "docs/benchmarks.md"]
-RUN_PAGES = PAGES + (COSTLY_PAGES if os.environ.get("IMLE_DOCS_ALL_PAGES") else [])
+         "docs/envs/real_robot.md", "docs/envs/robomimic.md", "docs/scaling.md",
+         "docs/finetune.md", "docs/benchmarks.md"]
+#: Pages with blocks that run elsewhere, and where.
+ELSEWHERE = {"docs/envs/lerobot.md": "plugins/lerobot_policy_imle/tests/test_plugin.py, "
+                                     "in the LeRobot venv"}
 #: Flag -> the value a test run uses (wall-clock, step and env-step budgets, episodes,
 #: demos, evaluations, training seeds).
 SHRINK = {"--minutes": "0.05", "--steps": "3", "--episodes": "2", "-n": "2",
           "--epochs": "1", "--env-steps": "800", "--eval-freq": "800",
-          "--eval-episodes": "2", "--evals": "2", "--seeds": "0"}
+          "--eval-episodes": "2", "--evals": "2", "--seeds": "0", "--n-latents": "4"}
 #: Flags whose value is a list of tasks or of a suite's methods keep its first (each is
 #: a run of the same machinery; the baselines train and act in tests of their own).
 FIRST_ITEM = ("--tasks", "--methods")
 #: Flags a command gets where it has no budget, by how it starts: the main job's 11
 #: minutes, the Table II grid's per-task budgets, fine-tuning's 2,000-step warm start
-#: (one wrapper step: an episode for ``--method episode``) and 50-episode evaluations.
+#: (one wrapper step: an episode for ``--method episode``), 50-episode evaluations and
+#: the steering headroom's 10 episodes of each of 32 codebook latents.
 ADDED = {("imle", "demo"): {"--minutes": SHRINK["--minutes"], "--episodes": "2"},
          ("imle", "bench", "paper"): {"--minutes": SHRINK["--minutes"], "--evals": "2",
                                       "--episodes": "2"},
          ("imle", "bench", "wallclock"): {"--episodes": "2"},  # 50 test episodes a method
+         ("imle", "bench", "steering-headroom"): {"--episodes": "2", "--n-latents": "4"},
          ("imle", "finetune"): {"--warm-start": "1", "--eval-episodes": "2"}}
 BUDGETS = ("--minutes", "--steps")  # a line with one of these keeps its own
 #: A placeholder value the docs write for the reader to choose -> the one a test uses
@@ -186,7 +186,6 @@ def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str]
     other_venv = ("robosuite's tasks run in the robomimic venv" if not robomimic else
                   "the main venv runs it")
     out, seen = [], set()
-    session = ""  # a page's Python blocks continue one another, as in one interpreter
     for language, tags, code in blocks(page):
         tagged = "robomimic" in tags.split()
         if language == "python":
@@ -194,9 +193,7 @@ def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str]
             if tagged != robomimic:
                 why = other_venv
             out.append(("skip", f"a Python block: {why}") if why else
-                       ("py", shrunk_python(session + code)))
-            if not why:
-                session += code + "\n"
+                       ("py", shrunk_python(code)))
         elif language in ("bash", "sh", ""):
             for command in commands(code):
                 needs_robosuite = tagged or command.startswith(ROBOMIMIC_VENV_BIN)
@@ -264,28 +261,97 @@ def stand_in(folder: Path, path: str, env: dict) -> None:
     (out / "agent.zip").rename(target)
 
 
+#: The interpreter a page's Python blocks share: it runs each block file named on its
+#: stdin in one namespace, its own output going to a log, and answers "ok" or "failed"
+#: on the stdout it started with.
+SESSION_DRIVER = r"""
+import os, sys, traceback
+answers = os.fdopen(os.dup(1), "w")
+log = open(sys.argv[1], "a")
+os.dup2(log.fileno(), 1)
+os.dup2(log.fileno(), 2)
+namespace = {"__name__": "__main__"}
+for line in sys.stdin:
+    try:
+        path = line.strip()
+        exec(compile(open(path).read(), path, "exec"), namespace)
+        status = "ok"
+    except BaseException:
+        traceback.print_exc()
+        status = "failed"
+    sys.stdout.flush()
+    sys.stderr.flush()
+    answers.write(status + "\n")
+    answers.flush()
+"""
+
+
+class PythonSession:
+    """A page's Python blocks, run one after another in one interpreter, as a reader
+    runs them (a later block uses what an earlier one made; each block runs once)."""
+
+    def __init__(self, folder: Path, env: dict) -> None:
+        self.folder = folder / ".python_session"
+        self.folder.mkdir()
+        self.log = self.folder / "output.log"
+        self.log.touch()
+        self.blocks = 0
+        self.process = subprocess.Popen([sys.executable, "-c", SESSION_DRIVER, str(self.log)],
+                                        cwd=folder, env=env, stdin=subprocess.PIPE,
+                                        stdout=subprocess.PIPE, text=True)
+
+    def run(self, code: str, timeout: float = 600) -> tuple[bool, str]:
+        """(whether the block ran without an exception, its output)."""
+        import select
+
+        self.blocks += 1
+        block = self.folder / f"block_{self.blocks}.py"
+        block.write_text(code)
+        start = self.log.stat().st_size
+        self.process.stdin.write(f"{block}\n")
+        self.process.stdin.flush()
+        ready, _, _ = select.select([self.process.stdout], [], [], timeout)
+        status = self.process.stdout.readline().strip() if ready else "timed out"
+        with open(self.log) as f:
+            f.seek(start)
+            return status == "ok", f.read() + ("" if status in ("ok", "failed") else status)
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        try:
+            self.process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("page", RUN_PAGES)
+@pytest.mark.parametrize("page", PAGES)
 def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
     (tmp_path / "datasets").symlink_to(small_datasets)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    ran = 0
-    for kind, what in steps(page):
-        if kind == "skip":
-            continue
-        if kind == "py":
-            argv = [sys.executable, "-c", what]
-        else:
-            assert what[0] == "imle", f"{page}: not an imle command: {what}"
-            argv = [sys.executable, "-m", "imle_agents.cli", *what[1:]]
-            for path in set(what) & set(MADE_ELSEWHERE):
-                stand_in(tmp_path, path, env)
-        result = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True,
-                                timeout=600)
-        shown = " ".join(what) if kind == "sh" else "a Python block"
-        assert result.returncode == 0, (f"{page}: `{shown}` failed:\n"
-                                        f"{result.stdout[-1500:]}\n{result.stderr[-3000:]}")
-        ran += 1
+    ran, python = 0, None
+    try:
+        for kind, what in steps(page):
+            if kind == "skip":
+                continue
+            if kind == "py":
+                python = python or PythonSession(tmp_path, env)
+                ok, output = python.run(what)
+                assert ok, f"{page}: a Python block failed:\n{what}\n{output[-3000:]}"
+            else:
+                assert what[0] == "imle", f"{page}: not an imle command: {what}"
+                for path in set(what) & set(MADE_ELSEWHERE):
+                    stand_in(tmp_path, path, env)
+                result = subprocess.run([sys.executable, "-m", "imle_agents.cli", *what[1:]],
+                                        cwd=tmp_path, env=env, capture_output=True, text=True,
+                                        timeout=600)
+                assert result.returncode == 0, (
+                    f"{page}: `{' '.join(what)}` failed:\n"
+                    f"{result.stdout[-1500:]}\n{result.stderr[-3000:]}")
+            ran += 1
+    finally:
+        if python is not None:
+            python.close()
     if not ran:
         pytest.skip(f"{page}: every block of it is for the other venv or skipped by rule")
 
@@ -293,7 +359,7 @@ def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
 def test_the_rules_cover_every_page_command_and_skip_for_a_reason():
     """Each command is run (shrunk), or skipped with its reason; a budget flag found in a
     command is always shrunk."""
-    for page in PAGES + COSTLY_PAGES:
+    for page in PAGES:
         for kind, what in steps(page):
             if kind == "sh":
                 for flag, value in SHRINK.items():
@@ -310,3 +376,24 @@ def test_the_rules_cover_every_page_command_and_skip_for_a_reason():
     lines = [shlex.split(f"imle bench wallclock --task {task} --methods {m} --seeds {s}")
              for task, m, s in (("ur3", "imle", "0"), ("ur3", "flow", "1"), ("pusht", "imle", "0"))]
     assert len({repeat_key(shrunk(line)) for line in lines}) == 2
+
+
+def test_a_pages_python_blocks_share_one_interpreter_and_a_failure_is_shown(tmp_path):
+    python = PythonSession(tmp_path, dict(os.environ))
+    try:
+        assert python.run("x = 41\nprint('made x')") == (True, "made x\n")
+        ok, output = python.run("print(x + 1)\nraise ValueError('boom')")
+        assert not ok and "42" in output and "ValueError: boom" in output
+        assert python.run("import sys; sys.exit(3)")[0] is False  # exit is a failure too
+        assert python.run("print(x)") == (True, "41\n")  # the session goes on
+    finally:
+        python.close()
+
+
+def test_every_page_with_a_block_is_run():
+    """A new docs page with a command or snippet joins :data:`PAGES` (or says where it
+    runs), so nothing a reader is told to type goes untested."""
+    pages = {str(path.relative_to(ROOT)) for path in [ROOT / "README.md",
+                                                       *(ROOT / "docs").rglob("*.md")]
+             if blocks(str(path.relative_to(ROOT)))}
+    assert pages == set(PAGES) | set(ELSEWHERE)

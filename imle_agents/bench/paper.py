@@ -45,7 +45,7 @@ from imle_agents.evaluation import evaluate
 from imle_agents.train_cli import terminate_as_interrupt
 from imle_gym import demos as demo_store
 from imle_gym.demos.dataset import DemoDataset
-from imle_gym.demos.shipped import NOT_SHIPPED, SHIPPED, shipped_demos
+from imle_gym.demos.shipped import DATASETS, NOT_SHIPPED, SHIPPED, shipped_demos
 from imle_gym.errors import InputError
 
 TASKS = tuple(PAPER["tasks"])
@@ -206,6 +206,14 @@ def task_demos(task: str, user_files: dict[str, str]) -> Path:
     return path
 
 
+def shown_path(path) -> str:
+    """A shipped file as ``datasets/...`` (the same on every checkout), another as given."""
+    path = Path(path)
+    if path.resolve().is_relative_to(DATASETS):
+        return str(Path("datasets") / path.resolve().relative_to(DATASETS))
+    return str(path)
+
+
 def run(task: str, regime: str, method: str, seed: int, demos: DemoDataset, budget: dict,
         settings: dict, folder: Path, device: str) -> dict:
     """Train and evaluate one run, saving it at every evaluation so that it resumes."""
@@ -215,7 +223,7 @@ def run(task: str, regime: str, method: str, seed: int, demos: DemoDataset, budg
     minutes, steps = budget.get("minutes"), budget.get("steps")
     kind, done, history = method, 0.0, []
     record = {"task": task, "regime": regime, "method": method, "agent": kind, "seed": seed,
-              "n_demos": len(demos), "demos": str(demos.path), "budget": budget, **settings}
+              "n_demos": len(demos), "demos": shown_path(demos.path), "budget": budget, **settings}
     if partial.with_suffix(".json").exists():  # a cut run: go on from its last evaluation
         saved = json.loads(partial.with_suffix(".json").read_text())
         agent = AGENTS[kind].load(partial.with_suffix(".zip"), device=device)

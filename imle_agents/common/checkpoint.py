@@ -43,8 +43,12 @@ def save_checkpoint(path: str | os.PathLike, meta: dict[str, Any],
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2))
+    # Trained float weights deflate by 8% at most (a Square agent: 0.925 and 0.917), and
+    # deflating the default-size agent's 1 GB took over a minute a save here: the arrays
+    # are stored as they are, the JSON is deflated.
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+        zf.writestr("meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2),
+                    compress_type=zipfile.ZIP_DEFLATED)
         zf.writestr("weights.safetensors", st_save(contiguous))
         if optimizer_state is not None:
             buffer = io.BytesIO()

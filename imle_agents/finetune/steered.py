@@ -136,8 +136,11 @@ class SteeredAgent:
             rl = io.BytesIO()
             self.model.save(rl)
             partial = path.with_name(path.name + ".tmp")
-            with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-                zf.writestr("meta.json", json.dumps(meta, indent=2))
+            # base.zip and SB3's rl.zip are stored as they are (checkpoint.py: floats do
+            # not deflate); the JSON is deflated.
+            with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_STORED) as zf:
+                zf.writestr("meta.json", json.dumps(meta, indent=2),
+                            compress_type=zipfile.ZIP_DEFLATED)
                 zf.write(base, "base.zip")
                 zf.writestr("rl.zip", rl.getvalue())
                 if self.codebook is not None:

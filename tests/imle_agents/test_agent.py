@@ -217,6 +217,28 @@ def test_async_envs_give_the_same_per_seed_results_and_frames(pusht_agent):
     np.testing.assert_array_equal(np.stack(parallel.frames[0]), np.stack(sync.frames[0]))
 
 
+def test_a_worker_gone_at_close_keeps_the_evaluation(pusht_agent, monkeypatch):
+    """Every episode is scored before the workers close; a pipe reset then (seen on CI
+    with Kitchen) terminates the workers instead of failing the evaluation."""
+    import gymnasium as gym
+
+    from imle_agents.evaluation import evaluate
+
+    real_close, closed = gym.vector.AsyncVectorEnv.close, []
+
+    def reset_at_close(self, **kwargs):
+        real_close(self, terminate=True)
+        closed.append(self)
+        raise ConnectionResetError(104, "Connection reset by peer")
+
+    monkeypatch.setattr(gym.vector.AsyncVectorEnv, "close", reset_at_close)
+    result = evaluate(pusht_agent, "imle/PushT-v0", n_episodes=2, n_envs=2,
+                      env_kwargs={"max_episode_steps": 8}, progress_bar=False,
+                      async_envs=True)
+    assert len(result.scores) == 2 and len(closed) == 1
+    assert not any(process.is_alive() for process in closed[0].processes)
+
+
 def test_consistency_picks_the_candidate_that_continues_the_plan(pusht_agent, tmp_path):
     from imle_agents.common.context import PolicyContext
 

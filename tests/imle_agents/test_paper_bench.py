@@ -25,6 +25,7 @@ def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, mo
     bench(monkeypatch, *args)
     saved = json.loads((out / "paper" / "pusht_20_imle_seed0.json").read_text())
     assert saved["n_demos"] == 20 and saved["budget"] == {"minutes": 0.2}
+    assert saved["demos"] == "datasets/pusht/pusht_expert_200.hdf5"  # the same on any checkout
     assert len(saved["evaluations"]) == 2
     first = saved["evaluations"][0]
     assert set(first["rows"]) == {"imle", "imle_no_consistency"}  # one agent, both rows
