@@ -43,9 +43,10 @@ def save_checkpoint(path: str | os.PathLike, meta: dict[str, Any],
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    # Trained float weights deflate by 8% at most (a Square agent: 0.925 and 0.917), and
-    # deflating the default-size agent's 1 GB took over a minute a save here: the arrays
-    # are stored as they are, the JSON is deflated.
+    # Trained float weights deflate by 8% at most (a Square agent: to 0.925 and 0.917 of
+    # their size), and deflating the default-size agent (61M parameters, 0.9 GB with its
+    # optimizer) took 37 s a save against 3.3 s stored (AMD EPYC): the arrays are stored
+    # as they are, the JSON is deflated.
     with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
         zf.writestr("meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2),
                     compress_type=zipfile.ZIP_DEFLATED)
