@@ -18,6 +18,7 @@ from lerobot.teleoperators import Teleoperator, TeleoperatorConfig  # noqa: E402
 from imle_gym.envs.real_robot import RealRobotEnv  # noqa: E402
 from imle_gym.errors import InvalidInput  # noqa: E402
 from imle_gym.real import load_driver  # noqa: E402
+from tests.conftest import wait_until  # noqa: E402
 
 TOKEN = "test-token-0123"
 MOTORS = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_yaw",
@@ -97,6 +98,26 @@ def test_a_lerobot_robot_passes_check_env_through_the_proxy(served):
     assert env.observation_space.shape == (7,) and env.action_space.shape == (7,)
     check_env(env, skip_render_check=True)
     assert env.server_info["action_names"] == [f"{m}.pos" for m in MOTORS]
+    env.close()
+
+
+def test_the_watchdog_holds_a_lerobot_robot_where_it_is_and_steps_are_capped(robot_servers):
+    """The sim's safety layer on a LeRobot robot: a silent controller trips the watchdog,
+    which commands the position the robot reports; each step's change is capped."""
+    driver = load_driver("lerobot:dummy_follower", silent=True, action_limits=LIMITS)
+    pose = {f"{m}.pos": 5.0 * i for i, m in enumerate(MOTORS)}
+    sent = []
+    driver.robot.get_observation = lambda: dict(pose)  # a robot that stands at ``pose``
+    driver.robot.send_action = lambda action: sent.append(dict(action)) or action
+    server = robot_servers(driver, TOKEN, lockstep=False, watchdog_s=0.2,
+                           max_relative_target=10.0)
+    env = RealRobotEnv(server.endpoint, token=TOKEN)
+    env.reset(seed=0)
+    env.step(np.full(7, 90.0, np.float32))  # 90 from a held pose of 0..30: capped at +10
+    assert wait_until(lambda: server.stats.watchdog_trips > 0)
+    moved = [a for a in sent if a != pose]
+    assert moved and all(v - pose[k] <= 10.0 + 1e-4 for a in moved for k, v in a.items())
+    assert sent[-1] == pose and env.status()["held"]  # held where the robot reports it is
     env.close()
 
 
