@@ -208,9 +208,9 @@ def task_demos(task: str, user_files: dict[str, str]) -> Path:
 
 def shown_path(path) -> str:
     """A shipped file as ``datasets/...`` (the same on every checkout), another as given."""
-    path = Path(path)
-    if path.resolve().is_relative_to(DATASETS):
-        return str(Path("datasets") / path.resolve().relative_to(DATASETS))
+    resolved = Path(path).resolve()
+    if resolved.is_relative_to(DATASETS):
+        return str(Path("datasets") / resolved.relative_to(DATASETS))
     return str(path)
 
 
