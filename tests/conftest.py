@@ -18,7 +18,6 @@ warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
 warnings.filterwarnings("ignore", message=".*render_mode.*human.*")
 
 
-from imle_gym.demos import DemoDataset, Episode  # noqa: E402
 from imle_gym.demos.shipped import shipped_demos  # noqa: E402
 
 SHIPPED_PUSHT = shipped_demos("pusht")
@@ -67,14 +66,9 @@ def pusht_demos():
 # -- helpers shared by test modules ----------------------------------------------------
 def toy_modes(n=20, minority=4, seed=0):
     """1-D conditional toy: a = 1 + 0.3 o (80% of demos) or a = -1 + 0.3 o (20%)."""
-    rng = np.random.default_rng(seed)
-    o = rng.uniform(-1, 1, n)
-    mode = np.arange(n) < n - minority
-    a = np.where(mode, 1 + 0.3 * o, -1 + 0.3 * o)
-    episodes = [Episode(actions=np.array([[a[i]]], np.float32),
-                        obs={"x": np.array([[o[i]]], np.float32)}, name=f"demo_{i}")
-                for i in range(n)]
-    return DemoDataset(episodes)
+    from imle_agents.bench.toy import toy_modes as make
+
+    return make(n, minority, seed)
 
 
 # A controller block exactly as robomimic's published files (robosuite <= 1.4) store it.

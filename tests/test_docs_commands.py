@@ -46,13 +46,18 @@ FIRST_ITEM = ("--tasks", "--methods")
 #: Flags a command gets where it has no budget, by how it starts: the main job's 11
 #: minutes, the Table II grid's per-task budgets, fine-tuning's 2,000-step warm start
 #: (one wrapper step: an episode for ``--method episode``), 50-episode evaluations and
-#: the steering headroom's 10 episodes of each of 32 codebook latents.
+#: the steering headroom's 10 episodes of each of 32 codebook latents, the DSRL
+#: settings' minutes of learning each.
 ADDED = {("imle", "demo"): {"--minutes": SHRINK["--minutes"], "--episodes": "2"},
          ("imle", "bench", "paper"): {"--minutes": SHRINK["--minutes"], "--evals": "2",
                                       "--episodes": "2"},
          ("imle", "bench", "wallclock"): {"--episodes": "2"},  # 50 test episodes a method
          ("imle", "bench", "steering-headroom"): {"--episodes": "2", "--n-latents": "4"},
-         ("imle", "finetune"): {"--warm-start": "1", "--eval-episodes": "2"}}
+         ("imle", "finetune"): {"--warm-start": "1", "--eval-episodes": "2"},
+         # Two of the five settings (the others build 3x2048 networks: minutes a run).
+         ("imle", "bench", "dsrl-settings"): {"--settings": "default,sac-na",
+                                              "--toy-steps": "40", "--toy-seconds": "10",
+                                              "--pusht-seconds": "3"}}
 BUDGETS = ("--minutes", "--steps")  # a line with one of these keeps its own
 #: A placeholder value the docs write for the reader to choose -> the one a test uses
 #: (``DIR``: a folder of the line's own, so two lines with it do not share one).

@@ -6,4 +6,4 @@ figures and the commands that measured them).
 """
 
 #: Modules here that are shared by suites rather than suites themselves.
-HELPERS = frozenset({"common", "paper_table"})
+HELPERS = frozenset({"common", "paper_table", "toy"})

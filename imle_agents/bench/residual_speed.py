@@ -2,6 +2,7 @@
 each running its own agent) against the batched vector (one agent pass for every env).
 
     imle bench residual-speed CHECKPOINT [--n-envs 4,16,64] [--quick]
+    imle bench residual-speed CHECKPOINT --n-envs 64 --batch-size 4096 --batched-only
 
 For each vector size, SB3's PPO (its defaults; ``n_steps`` 2,048 per env) learns for two
 rollouts on the checkpoint's env with a per-step residual, timed from the first reset
@@ -35,7 +36,8 @@ def env_alone(env_id: str, env_kwargs: dict, steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def ppo_speed(checkpoint: str, n_envs: int, batched: bool, n_steps: int) -> float:
+def ppo_speed(checkpoint: str, n_envs: int, batched: bool, n_steps: int,
+              batch_size: int = 64) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import SubprocVecEnv
@@ -54,7 +56,8 @@ def ppo_speed(checkpoint: str, n_envs: int, batched: bool, n_steps: int) -> floa
     else:
         venv = SubprocVecEnv([make_env_fn(checkpoint, settings, i, worker=True)
                               for i in range(n_envs)])
-    model = PPO("MlpPolicy", venv, n_steps=n_steps, seed=0, device="cpu", verbose=0)
+    model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=batch_size, seed=0,
+                device="cpu", verbose=0)
     model.set_logger(Logger(folder=None, output_formats=[]))
     total = 2 * n_steps * n_envs
     model.learn(total_timesteps=total)
@@ -68,6 +71,10 @@ def main() -> None:
     parser.add_argument("checkpoint")
     parser.add_argument("--n-envs", default="4,16,64")
     parser.add_argument("--quick", action="store_true", help="256 steps per env a rollout")
+    parser.add_argument("--batch-size", type=int, default=64,
+                        help="PPO's minibatch (SB3's default 64; ResiP's are thousands)")
+    parser.add_argument("--batched-only", action="store_true",
+                        help="time the batched vector only")
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     from imle_agents.common.checkpoint import read_meta
@@ -77,20 +84,25 @@ def main() -> None:
     ceiling = env_alone(meta["env_id"], meta.get("env_kwargs") or {}, 5_000)
     rows, data = [], []
     for n in (int(x) for x in args.n_envs.split(",")):
-        per_env = (ppo_speed(args.checkpoint, n, batched=False, n_steps=n_steps)
-                   if n <= MAX_PROCESSES else None)
-        batched = ppo_speed(args.checkpoint, n, batched=True, n_steps=n_steps)
+        per_env = (ppo_speed(args.checkpoint, n, batched=False, n_steps=n_steps,
+                             batch_size=args.batch_size)
+                   if n <= MAX_PROCESSES and not args.batched_only else None)
+        batched = ppo_speed(args.checkpoint, n, batched=True, n_steps=n_steps,
+                            batch_size=args.batch_size)
         rows.append([str(n), f"{per_env:,.0f}" if per_env else "not run",
                      f"{batched:,.0f}", f"{batched / per_env:.1f}x" if per_env else "-"])
         data.append({"n_envs": n, "per_env_processes": per_env, "batched": batched})
     table = markdown_table(["envs", "one ResidualEnv per process: env steps/s",
                             "batched vector: env steps/s", "ratio"], rows)
     table += (f"\n\n{meta['env_id']} alone (random actions, one process): {ceiling:,.0f} "
-              f"steps/s. PPO (SB3 defaults, n_steps {n_steps} per env, two rollouts), "
-              f"{args.checkpoint}; {machine()['cpu']}, {machine()['date']}.")
-    write_results(Path(args.out), "residual_speed", table,
+              f"steps/s. PPO (SB3 defaults but minibatches of {args.batch_size}, n_steps "
+              f"{n_steps} per env, two rollouts), "
+              f"{args.checkpoint}; {machine()['cpu_id']}, {machine()['date']}.")
+    name = "residual_speed" + ("" if args.batch_size == 64 else f"_batch{args.batch_size}")
+    write_results(Path(args.out), name, table,
                   {"machine": machine(), "env_alone": ceiling, "runs": data,
                    "checkpoint": args.checkpoint, "n_steps": n_steps,
+                   "batch_size": args.batch_size,
                    "median_ratio": float(np.median([d["batched"] / d["per_env_processes"]
                                                     for d in data if d["per_env_processes"]]
                                                    or [np.nan]))})

@@ -148,6 +148,13 @@ class ChunkRunner:
         chunk = self.policy(self.window(), z)[0].numpy()
         return executed_part(chunk, self.t_o, self.t_a, self.low, self.high)
 
+    @torch.no_grad()
+    def chunk_feature(self, actions: np.ndarray) -> np.ndarray:
+        """Executed actions (T_a, A) as a critic on chunks takes them: normalised to the
+        policy's [-1, 1] action range, flat (DSRL-NA, :mod:`imle_agents.finetune.dsrl`)."""
+        normalised = self.policy.action_normalizer.normalize(torch.as_tensor(actions))
+        return normalised.numpy().astype(np.float32).reshape(-1)
+
 
 class ChunkReward:
     """The reward of one macro-step from its executed steps' rewards (see
@@ -221,8 +228,10 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         alone (the best reward so far is not in the observation).
     :param ddim_steps: denoising steps when ``agent`` is a DDPM Diffusion agent.
 
-    ``info["step_rewards"]`` holds the executed steps' rewards and ``info["env_steps"]``
-    their number; a termination or truncation inside the chunk ends the step there.
+    ``info["step_rewards"]`` holds the executed steps' rewards, ``info["env_steps"]``
+    their number and ``info["chunk"]`` the planned ``T_a`` actions, normalised and flat
+    (what DSRL-NA's critic on chunks learns from); a termination or truncation inside the
+    chunk ends the step there.
     """
 
     def __init__(self, env: gym.Env, agent, latent_bound: float = 1.5, reward: str = "auto",
@@ -254,8 +263,9 @@ class LatentSteeringEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step_latent(self, z: np.ndarray):
         """A step with the latent ``z`` as it is (no bound, no shape check): the first
         ``T_a`` actions of its chunk."""
-        rewards, terminated, truncated, info = execute_chunk(self.env, self.runner,
-                                                             self.runner.actions(z))
+        actions = self.runner.actions(z)
+        rewards, terminated, truncated, info = execute_chunk(self.env, self.runner, actions)
+        info["chunk"] = self.runner.chunk_feature(actions)
         return (self.runner.observation(), self.reward(rewards), terminated, truncated,
                 info)
 

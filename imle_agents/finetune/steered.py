@@ -32,7 +32,10 @@ def sb3_algorithms() -> dict[str, type]:
     except ImportError as err:
         raise ImportError("fine-tuning needs Stable-Baselines3: pip install "
                           "'imle-policy[rl]'") from err
-    return {"sac": SAC, "td3": TD3, "ppo": PPO, "dqn": DQN}
+    from imle_agents.finetune.dsrl import NoiseAliasedSAC
+
+    # sac-na: SAC with DSRL-NA's critic on executed chunks (imle_agents/finetune/dsrl.py).
+    return {"sac": SAC, "td3": TD3, "ppo": PPO, "dqn": DQN, "sac-na": NoiseAliasedSAC}
 
 
 class _Rollout:
@@ -124,7 +127,9 @@ class SteeredAgent:
         if path.suffix != ".zip":
             path = path.with_name(path.name + ".zip")
         path.parent.mkdir(parents=True, exist_ok=True)
-        algo = next(k for k, v in sb3_algorithms().items() if isinstance(self.model, v))
+        algorithms = sb3_algorithms().items()  # the exact class first (sac-na is a SAC)
+        algo = next((k for k, v in algorithms if type(self.model) is v), None) or \
+            next(k for k, v in algorithms if isinstance(self.model, v))
         meta = {"agent_class": type(self).__name__, "agent_module": type(self).__module__,
                 "format_version": 1, "base_agent_module": type(self.agent).__module__,
                 "method": self.method, "algo": algo, "latent_bound": self.latent_bound,

@@ -28,6 +28,9 @@ DQN_OPTIONS = {"learning_starts": 0, "batch_size": 256, "tau": 0.005,
                "exploration_initial_eps": 0.5, "exploration_final_eps": 0.05,
                "exploration_fraction": 0.2, "policy_kwargs": {"net_arch": [256, 256]}}
 
+#: Algorithms that learn from a replay buffer (warm start, updates per wrapper step).
+OFF_POLICY = ("sac", "td3", "dqn", "sac-na")
+
 # TD3's exploration: Gaussian noise of this std on its [-1, 1]-scaled actions (the
 # TD3 paper's 0.1).
 TD3_NOISE = 0.1
@@ -61,6 +64,68 @@ def wrap(env, agent, settings: FinetuneConfig | str, **kwargs):
     if isinstance(settings, str):
         settings = FinetuneConfig.from_kwargs({"method": settings, **kwargs})
     return methods.get(settings.method).wrap(env, agent, settings)
+
+
+def sb3_network_options(config: FinetuneConfig, agent) -> dict:
+    """The SB3 options of the config's networks and entropy target (SAC, TD3, DSRL-NA),
+    refused by name where the algorithm has no such setting."""
+    from imle_agents.finetune.dsrl import network_options
+
+    algo, options = config.algo, {}
+    custom = config.net_arch is not None or config.layer_norm
+    if custom and algo not in ("sac", "td3", "sac-na"):
+        raise InvalidInput(f"--net-arch and --layer-norm set SAC/TD3 networks; --algo {algo} "
+                           "keeps its own (drop them, or use --algo sac)")
+    if custom:
+        options["policy_kwargs"] = network_options(config.net_arch, config.layer_norm)
+    if config.target_entropy is not None:
+        if algo not in ("sac", "sac-na"):
+            raise InvalidInput(f"--target-entropy is SAC's; --algo {algo} has none")
+        options["target_entropy"] = float(config.target_entropy)
+    if algo == "sac-na":
+        if config.n_step > 1:
+            raise InvalidInput("--algo sac-na keeps executed chunks in its own replay buffer, "
+                               "without SB3's n-step returns: drop --n-step")
+        options["chunk_dim"] = agent.config.action_horizon * int(
+            np.prod(agent.action_space.shape))
+    return options
+
+
+def new_model(config: FinetuneConfig, vec_env, agent):
+    """The SB3 model of a resolved ``config`` (``FinetuneConfig.resolved``) learning in
+    ``vec_env`` (the method's wrapper of ``agent``'s env), the frozen policy attached
+    where the algorithm needs it."""
+    algo, spec = config.algo, methods.get(config.method)
+    options = {"gamma": config.gamma, "seed": config.seed, "device": "cpu", "verbose": 0,
+               **sb3_network_options(config, agent)}
+    if algo in ("sac", "td3", "sac-na"):
+        options.update(gradient_steps=config.gradient_steps, learning_starts=0)
+    if algo in OFF_POLICY and config.n_step > 1:  # SB3's n-step returns
+        options.update(n_steps=config.n_step)
+    if algo == "dqn":  # SAC's scale of network, batch and soft target updates
+        options.update(DQN_OPTIONS, gradient_steps=config.gradient_steps)
+    options.update(spec.sb3_options(algo, config.n_envs))
+    if config.learning_rate is not None:
+        options["learning_rate"] = config.learning_rate
+    if algo == "td3":  # SB3's TD3 explores with no noise unless given some
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        dim = vec_env.action_space.shape[0]
+        options.update(action_noise=NormalActionNoise(np.zeros(dim), TD3_NOISE * np.ones(dim)))
+    dict_obs = isinstance(vec_env.observation_space, spaces.Dict)
+    cls = sb3_algorithms()[algo]
+    return attached(cls("MultiInputPolicy" if dict_obs else "MlpPolicy", vec_env, **options),
+                    agent, config)
+
+
+def attached(model, agent, config: FinetuneConfig):
+    """``model`` with the frozen policy attached where it needs one (DSRL-NA's critic on
+    executed chunks decodes latents during its updates)."""
+    if hasattr(model, "attach"):
+        from imle_agents.finetune.dsrl import ChunkDecoder
+
+        model.attach(ChunkDecoder(agent, config.latent_bound, config.ddim_steps))
+    return model
 
 
 def warm_start(model, vec_env, settings: FinetuneConfig) -> tuple[int, int]:
@@ -129,6 +194,7 @@ def finetune(checkpoint: str | Path, out: str | Path, config: FinetuneConfig | N
     checkpoint = str(checkpoint)
     agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint,
                                                                           device="cpu")
+    sb3_network_options(config, agent)  # refused here, before any env is made
     vec_env = spec.vec_env(agent, config)
     if vec_env is None:
         fns = [make_env_fn(checkpoint, config, seed + i, worker=n_envs > 1)
@@ -140,7 +206,7 @@ def finetune(checkpoint: str | Path, out: str | Path, config: FinetuneConfig | N
     # start, else the env's time limit).
     time_limit = getattr(vec_env.get_attr("spec", [0])[0], "max_episode_steps", None)
     per_step = spec.env_steps_per_step(agent, time_limit)
-    warm_env_steps = warm_start_steps * per_step if algo in ("sac", "td3", "dqn") else 0
+    warm_env_steps = warm_start_steps * per_step if algo in OFF_POLICY else 0
     if not resume and env_steps <= warm_env_steps:
         vec_env.close()
         raise InvalidInput(f"--env-steps {env_steps:,} would all go to the warm start "
@@ -154,28 +220,15 @@ def finetune(checkpoint: str | Path, out: str | Path, config: FinetuneConfig | N
         raise InvalidInput(f"{out} holds evaluations but no saved model (last_model.zip) to "
                            "resume from: start the run again in a new --out folder")
     if resume and (out / "last_model.zip").exists():
-        model = cls.load(out / "last_model.zip", env=vec_env, device="cpu")
+        model = attached(cls.load(out / "last_model.zip", env=vec_env, device="cpu"), agent,
+                         config)
         if hasattr(model, "replay_buffer") and (out / "replay_buffer.pkl").exists():
             model.load_replay_buffer(out / "replay_buffer.pkl")
         done_steps = log["points"][-1]["env_steps"] if log["points"] else 0
     else:
-        options = {"gamma": config.gamma, "seed": seed, "device": "cpu", "verbose": 0}
-        if algo in ("sac", "td3"):
-            options.update(gradient_steps=config.gradient_steps, learning_starts=0)
-        if algo in ("sac", "td3", "dqn") and config.n_step > 1:  # SB3's n-step returns
-            options.update(n_steps=config.n_step)
-        if algo == "dqn":  # SAC's scale of network, batch and soft target updates
-            options.update(DQN_OPTIONS, gradient_steps=config.gradient_steps)
-        options.update(spec.sb3_options(algo, n_envs))
-        if algo == "td3":  # SB3's TD3 explores with no noise unless given some
-            from stable_baselines3.common.noise import NormalActionNoise
-
-            dim = vec_env.action_space.shape[0]
-            options.update(action_noise=NormalActionNoise(np.zeros(dim), TD3_NOISE * np.ones(dim)))
-        dict_obs = isinstance(vec_env.observation_space, spaces.Dict)
-        model = cls("MultiInputPolicy" if dict_obs else "MlpPolicy", vec_env, **options)
+        model = new_model(config, vec_env, agent)
         done_steps = 0
-        if algo in ("sac", "td3", "dqn") and warm_start_steps:
+        if algo in OFF_POLICY and warm_start_steps:
             done_steps, warm_steps = warm_start(model, vec_env, config)
             if spec.step_length_varies:  # measured on the warm start's wrapper steps
                 per_step = max(1, round(done_steps / warm_steps))

@@ -1,5 +1,6 @@
 """RL fine-tuning through Stable-Baselines3: the wrappers, SteeredAgent, imle finetune."""
 
+import dataclasses
 from pathlib import Path
 
 import gymnasium as gym
@@ -9,6 +10,8 @@ from gymnasium import spaces
 
 import imle_gym
 from imle_agents import IMLEAgent
+from imle_agents.bench.toy import ToyModesEnv, mean_reward
+from imle_agents.bench.toy import toy_agent as make_toy_agent
 from imle_agents.finetune import (
     ChunkResidualEnv,
     CodebookSteeringEnv,
@@ -18,26 +21,8 @@ from imle_agents.finetune import (
     SteeredAgent,
 )
 from imle_gym.errors import InvalidInput
-from tests.conftest import toy_modes
 
 CKPT = Path(__file__).resolve().parent.parent / "data/pusht_imle_format1.zip"
-
-
-class ToyModesEnv(gym.Env):
-    """One step per episode: observe x, act a; reward 1 only near the 20% mode of
-    :func:`toy_modes` (a = -1 + 0.3 x)."""
-
-    observation_space = spaces.Box(-1, 1, (1,), np.float32)
-    action_space = spaces.Box(-3, 3, (1,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.x = np.float32(self.np_random.uniform(-1, 1))
-        return np.array([self.x], np.float32), {}
-
-    def step(self, action):
-        reward = float(abs(float(action[0]) - (-1 + 0.3 * self.x)) < 0.25)
-        return np.array([self.x], np.float32), reward, True, False, {}
 
 
 class ToyModesEpisodes(ToyModesEnv):
@@ -73,21 +58,7 @@ class EndsAtThirdStep(gym.Env):
 
 @pytest.fixture(scope="module")
 def toy_agent():
-    return IMLEAgent(
-        "MlpPolicy", observation_space=ToyModesEnv.observation_space,
-        action_space=ToyModesEnv.action_space, seed=0, backbone="mlp", obs_horizon=1,
-        pred_horizon=1, action_horizon=1, mlp_hidden=(64, 64), batch_size=20,
-        learning_rate=1e-3, warmup_steps=20, valid_fraction=0.0, ema_decay=0.9,
-    ).learn(toy_modes(), n_steps=600)
-
-
-def mean_reward(predict, n=200, seed=0) -> float:
-    """The mean reward of ``predict`` over the ``n`` episodes of seeds seed, seed+1, ..."""
-    env, total = ToyModesEnv(), 0.0
-    for i in range(n):
-        obs, _ = env.reset(seed=seed + i)
-        total += env.step(predict(obs))[1]
-    return total / n
+    return make_toy_agent()
 
 
 @pytest.mark.slow
@@ -504,8 +475,6 @@ def test_ctrl_c_in_finetune_is_one_line_naming_the_resume(tmp_path, monkeypatch,
 def test_a_method_is_one_registered_object_that_every_part_uses(tmp_path):
     """A new method is one Method object: finetune, SteeredAgent, the CLI's choices and
     help all take it from the registry (here a latent method with a tighter bound)."""
-    import dataclasses
-
     from imle_agents.cli import build_parser
     from imle_agents.finetune import finetune, methods
     from imle_agents.finetune.methods import latent
@@ -570,3 +539,101 @@ def test_residual_ppo_trains_over_a_batched_vector(tmp_path):
     assert log["points"][-1]["env_steps"] >= 2_048
     steered = SteeredAgent.load(tmp_path / "ft/last.zip")
     assert steered.method == "residual"
+
+
+@pytest.mark.slow
+def test_dsrl_na_learns_the_chunk_critic_and_finds_the_rare_mode(toy_agent):
+    """SAC over the latent with DSRL-NA's critic on executed chunks (the latent critic
+    distilled from it) steers the toy to its rare mode, as plain SAC does."""
+    from imle_agents.finetune.dsrl import ChunkDecoder, NoiseAliasedSAC
+
+    env = LatentSteeringEnv(ToyModesEnv(), toy_agent, latent_bound=2.5)
+    # A fixed entropy coefficient: with SB3's automatic one it takes 3,000 steps, as
+    # plain SAC does above; here 1.0 from 800 steps on (2026-12-22).
+    model = NoiseAliasedSAC("MlpPolicy", env, chunk_dim=1, seed=0, learning_starts=100,
+                            learning_rate=1e-3, ent_coef=0.05, device="cpu")
+    model.attach(ChunkDecoder(toy_agent, latent_bound=2.5))
+    model.learn(1000)
+    steered = SteeredAgent(toy_agent, model, latent_bound=2.5)
+    assert mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0]) >= 0.9
+
+
+def test_the_chunk_decoder_makes_the_chunks_the_env_executes():
+    """What DSRL-NA's critic is trained on (info["chunk"], from the env) and what it is
+    queried with (ChunkDecoder, from the RL observation) are the same chunk."""
+    import torch
+
+    from imle_agents.finetune.dsrl import ChunkDecoder
+
+    agent = IMLEAgent.load(CKPT, device="cpu")
+    env = LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), agent)
+    decoder = ChunkDecoder(agent, latent_bound=env.latent_bound)
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        z = rng.uniform(-1.5, 1.5, env.action_space.shape).astype(np.float32)
+        decoded = decoder(torch.as_tensor(obs)[None], torch.as_tensor(z / 1.5)[None])
+        obs, _, _, _, info = env.step(z)
+        assert info["chunk"].shape == (8 * 2,)
+        np.testing.assert_allclose(decoded[0].numpy(), info["chunk"], atol=1e-5)
+
+
+def test_the_dsrl_presets_fill_what_is_not_given_and_run(tmp_path):
+    from imle_agents.finetune import finetune
+    from imle_agents.finetune.config import FinetuneConfig
+
+    dsrl = FinetuneConfig.preset("dsrl")
+    assert (dsrl.algo, dsrl.net_arch, dsrl.layer_norm, dsrl.gradient_steps, dsrl.n_envs,
+            dsrl.target_entropy) == ("sac", (2048, 2048, 2048), True, 20, 4, 0.0)
+    small = FinetuneConfig.preset("dsrl-na", net_arch=(32,), gradient_steps=2, n_envs=1,
+                                  env_steps=160, eval_freq=160, eval_episodes=1,
+                                  warm_start_steps=4)
+    assert (small.algo, small.net_arch, small.layer_norm) == ("sac-na", (32,), True)
+    with pytest.raises(InvalidInput, match="preset dsrl steers the latent"):
+        FinetuneConfig.preset("dsrl", method="codebook")
+    with pytest.raises(InvalidInput, match="unknown fine-tuning preset 'dsrlx'"):
+        FinetuneConfig.preset("dsrlx")
+    log = finetune(CKPT, tmp_path / "ft", small, progress_bar=False)
+    assert log["points"][-1]["env_steps"] >= 160
+    steered = SteeredAgent.load(tmp_path / "ft/last.zip")
+    from imle_agents.finetune.dsrl import LayerNormReLU, NoiseAliasedSAC
+
+    assert type(steered.model) is NoiseAliasedSAC
+    assert any(isinstance(m, LayerNormReLU) for m in steered.model.critic.modules())
+    # The run resumes with its chunk critic (saved beside SB3's own networks).
+    log = finetune(CKPT, tmp_path / "ft", dataclasses.replace(small, env_steps=320),
+                   resume=True, progress_bar=False)
+    assert log["points"][-1]["env_steps"] >= 320
+
+
+def test_dsrl_settings_are_refused_where_they_do_not_apply():
+    from imle_agents.finetune import finetune
+
+    with pytest.raises(InvalidInput, match="--net-arch and --layer-norm set SAC/TD3"):
+        finetune(CKPT, "unused", method="codebook", algo="dqn", layer_norm=True,
+                 env_steps=10_000)
+    with pytest.raises(InvalidInput, match="--target-entropy is SAC's"):
+        finetune(CKPT, "unused", algo="td3", target_entropy=0.0, env_steps=100_000)
+    with pytest.raises(InvalidInput, match="sac-na.*drop --n-step"):
+        finetune(CKPT, "unused", algo="sac-na", n_step=3, env_steps=100_000)
+    with pytest.raises(InvalidInput, match="needs one of --algo sac/td3/ppo, got 'sac-na'"):
+        finetune(CKPT, "unused", method="residual", algo="sac-na")
+    with pytest.raises(InvalidInput, match="net_arch must be layer widths"):
+        finetune(CKPT, "unused", net_arch=(0,))
+
+
+def test_the_residual_speed_bench_times_ppo_with_the_minibatch_it_is_given(tmp_path,
+                                                                            monkeypatch):
+    import json
+    import sys
+
+    from imle_agents.bench import residual_speed
+
+    monkeypatch.setattr(sys, "argv", ["residual-speed", str(CKPT), "--n-envs", "2", "--quick",
+                                      "--batch-size", "128", "--batched-only",
+                                      "--out", str(tmp_path)])
+    residual_speed.main()
+    data = json.loads((tmp_path / "residual_speed_batch128.json").read_text())
+    assert data["batch_size"] == 128 and data["runs"][0]["per_env_processes"] is None
+    assert data["runs"][0]["batched"] > 0
+    assert "minibatches of 128" in (tmp_path / "residual_speed_batch128.md").read_text()

@@ -27,4 +27,5 @@ class LatentMethod(Method):
 
 
 register(LatentMethod(
-    "latent", "SAC/TD3/PPO choose each chunk's latent", ("sac", "td3", "ppo")))
+    "latent", "SAC/TD3/PPO choose each chunk's latent (sac-na: DSRL-NA's critic on chunks)",
+    ("sac", "td3", "ppo", "sac-na")))
