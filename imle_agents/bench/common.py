@@ -12,20 +12,32 @@ from pathlib import Path
 
 
 def machine() -> dict:
+    """Where a figure was measured. ``cpu_id`` tells apart CPUs that share a model name
+    ("AMD EPYC" names a 2017 Zen 1 and a 2019 Zen 2 alike, about 2x apart in training
+    speed here): family, model and the widest vector units."""
     import numpy
     import torch
 
-    cpu = platform.processor() or "unknown"
+    cpu, info = platform.processor() or "unknown", {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+            key, _, value = line.partition(":")
+            info.setdefault(key.strip(), value.strip())
+            if not line.strip():
+                break  # the first processor says it for all
     except OSError:
         pass
-    return {"date": time.strftime("%Y-%m-%d"), "cpu": cpu, "python": platform.python_version(),
-            "numpy": numpy.__version__, "torch": torch.__version__,
-            "torch_threads": torch.get_num_threads(), "platform": platform.platform()}
+    cpu = info.get("model name", cpu)
+    flags = set(info.get("flags", "").split())
+    units = [f for f in ("amx_bf16", "avx512_bf16", "avx512f", "avx2") if f in flags][:1]
+    cpu_id = cpu
+    if "cpu family" in info:
+        cpu_id += (f" (family {info['cpu family']} model {info.get('model', '?')}"
+                   + "".join(f", {u}" for u in units) + ")")
+    return {"date": time.strftime("%Y-%m-%d"), "cpu": cpu, "cpu_id": cpu_id,
+            "python": platform.python_version(), "numpy": numpy.__version__,
+            "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "platform": platform.platform()}
 
 
 def add_device_argument(parser) -> None:

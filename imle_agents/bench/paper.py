@@ -146,11 +146,15 @@ class Grid:
     def check_task(self, task: str, entry: dict) -> None:
         """Refuse a task whose budget or demos differ from its earlier runs here."""
         old = self.tasks.get(task)
+        if old is not None and "cpu" not in old:  # recorded before grids kept their CPU
+            entry = {k: v for k, v in entry.items() if k != "cpu"}
         if old is not None and old != entry:
             diff = ", ".join(f"{k} {old.get(k)} (asked: {entry.get(k)})" for k in entry
                              if old.get(k) != entry.get(k))
             raise SystemExit(f"--resume: {task} was run in {self.path.parent} with {diff}; "
-                             "pass the same budget and demos, or choose another --out")
+                             "pass the same budget and demos, or choose another --out"
+                             + (" (wall-clock budgets compare on one CPU only; --steps "
+                                "budgets do not depend on it)" if "cpu" in diff else ""))
         self.tasks[task] = entry
         write_json(self.path, {"settings": self.settings, "tasks": self.tasks})
 
@@ -271,7 +275,9 @@ def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: G
             skipped.append(why)
             continue
         budget = {"steps": steps[task]} if steps else {"minutes": minutes[task]}
-        grid.check_task(task, {**budget, "demos": path.name})
+        # Minutes on one CPU are not minutes on another: a wall-clock grid keeps its CPU.
+        cpu = {} if steps else {"cpu": machine()["cpu_id"]}
+        grid.check_task(task, {**budget, "demos": path.name, **cpu})
         demos = demo_store.load(path)
         for regime in regimes:
             subset = regime_demos(demos, regime)

@@ -92,7 +92,7 @@ def table(runs: list[dict], skipped: list[str]) -> str:
     for r in runs:
         budgets.setdefault(r["task"], r["budget"])
     seeds = sorted({r["seed"] for r in runs})
-    machines = sorted({r["machine"]["cpu"] for r in runs})
+    machines = sorted({r["machine"].get("cpu_id", r["machine"]["cpu"]) for r in runs})
     first = runs[0] if runs else {"evals": "-", "episodes": "-"}
     text += (
         "\n\nOurs: success rate (Push-T: the episode score, Diffusion Policy's Push-T metric, "

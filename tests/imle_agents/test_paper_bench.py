@@ -157,3 +157,23 @@ def test_evaluations_are_left_out_of_a_time_budget(pusht_demos):
     assert wall >= 0.04 * 60 + 0.5 * evaluations - 0.1  # trained the whole budget anyway
     assert callback.history[-1]["train_minutes"] == pytest.approx(0.04, abs=0.01)
     assert callback.history[-1]["step"] == agent.num_steps
+
+
+def test_a_wall_clock_grid_keeps_its_cpu(tmp_path):
+    """Minutes on one CPU are not minutes on another: resuming a task's wall-clock runs
+    on a different CPU is refused by name; a step budget and a grid recorded before CPUs
+    were kept are not."""
+    grid = paper.Grid(tmp_path, {"evals": 5})
+    grid.check_task("pusht", {"minutes": 20, "demos": "p.hdf5", "cpu": "AMD EPYC (family 23 "
+                                                                      "model 1, avx2)"})
+    grid.check_task("pusht", {"minutes": 20, "demos": "p.hdf5", "cpu": "AMD EPYC (family 23 "
+                                                                      "model 1, avx2)"})
+    with pytest.raises(SystemExit, match="cpu AMD EPYC \\(family 23 model 1, avx2\\) "
+                                         "\\(asked: AMD EPYC \\(family 23 model 49.*one CPU"):
+        grid.check_task("pusht", {"minutes": 20, "demos": "p.hdf5",
+                                  "cpu": "AMD EPYC (family 23 model 49, avx2)"})
+    grid.check_task("ur3", {"steps": 500, "demos": "u.hdf5"})
+    grid.check_task("ur3", {"steps": 500, "demos": "u.hdf5"})
+    grid.tasks["lift"] = {"minutes": 10, "demos": "l.hdf5"}  # written before CPUs were kept
+    grid.check_task("lift", {"minutes": 10, "demos": "l.hdf5", "cpu": "anything"})
+    assert "cpu" not in json.loads((tmp_path / "grid.json").read_text())["tasks"]["lift"]
