@@ -32,7 +32,7 @@ OUR_DATA = {"pusht": "200 scripted-expert demos",
             "ur3": "200 scripted-expert demos recorded with 1 cm action noise (DART)",
             "kitchen": "200 scripted-expert demos (four tasks each)",
             "lift": "200 scripted-expert demos", "can": "200 scripted-expert demos",
-            "square": "100 scripted-expert demos", "toolhang": "no shipped demos",
+            "square": "100 scripted-expert demos", "toolhang": "100 scripted-expert demos",
             "transport": "no shipped demos"}
 
 

@@ -18,18 +18,19 @@ SHIPPED = {
     "lift": ("robomimic/lift_expert_200.hdf5", "imle/Lift-v0", 200),
     "can": ("robomimic/can_expert_200.hdf5", "imle/Can-v0", 200),
     "square": ("robomimic/square_expert_100.hdf5", "imle/Square-v0", 100),
+    "toolhang": ("robomimic/toolhang_expert_100.hdf5", "imle/ToolHang-v0", 100),
 }
 #: What else ``imle collect`` was given for a file.
 COLLECT_FLAGS = {"ur3_dart": " --action-noise 0.01"}
 #: Tasks registered as envs with no scripted expert yet, so no shipped demos: a user
 #: brings a file (robomimic's own downloads load unchanged).
-NOT_SHIPPED = {"toolhang": "imle/ToolHang-v0", "transport": "imle/Transport-v0"}
+NOT_SHIPPED = {"transport": "imle/Transport-v0"}
 
 
 def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
     """The path of a shipped demo file (a name of :data:`SHIPPED`: ``"pusht"``, ``"ur3"``,
     ``"ur3_dart"`` (UR3 recorded with action noise), ``"kitchen"``, ``"lift"``, ``"can"``,
-    ``"square"``)."""
+    ``"square"``, ``"toolhang"``)."""
     from imle_gym.errors import MissingKey
 
     if name in NOT_SHIPPED:

@@ -32,6 +32,11 @@ def rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle (radians) of the rotation taking ``b`` onto ``a``."""
+    return float(np.arccos(np.clip((np.trace(a @ b.T) - 1) / 2, -1, 1)))
+
+
 def wrap(angle: float, period: float = 2 * np.pi) -> float:
     """``angle`` folded into [-period/2, period/2)."""
     return float((angle + period / 2) % period - period / 2)
@@ -131,8 +136,7 @@ class StagedExpert:
 
     @staticmethod
     def aligned(rot: np.ndarray, target_rot: np.ndarray, tol: float = 0.06) -> bool:
-        cos = (np.trace(target_rot @ rot.T) - 1) / 2
-        return bool(np.arccos(np.clip(cos, -1, 1)) < tol)
+        return angle_between(target_rot, rot) < tol
 
 
 class LiftExpert(StagedExpert):

@@ -78,7 +78,6 @@ def test_keypoint_error_is_zero_at_goal_only():
 def test_unknown_env_has_no_expert():
     with pytest.raises(KeyError, match="no scripted expert"):
         make_expert("imle/Nothing-v0")
-    # The two paper tasks still without one name what to train from instead.
-    for env_id in ("imle/ToolHang-v0", "imle/Transport-v0"):
-        with pytest.raises(KeyError, match="robomimic's own demo file.*imle train --demos"):
-            make_expert(env_id)
+    # The paper task still without one names what to train from instead.
+    with pytest.raises(KeyError, match="robomimic's own demo file.*imle train --demos"):
+        make_expert("imle/Transport-v0")
