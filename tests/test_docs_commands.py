@@ -11,8 +11,9 @@ robomimic ```` needs robosuite, as does a line that starts with ``.venv-robomimi
 they run in the robomimic venv (README.md's second test command), and only they run
 there. Checkpoints that hour-long suites write and a page then reads
 (:data:`MADE_ELSEWHERE`) are stood in for by a 3-step agent of the same task; a line
-that repeats an earlier one of its page with other methods, seeds or folder runs once,
-and a suite's list of tasks or methods runs its first.
+that repeats an earlier one of its page with other methods, seeds, budget or folder runs
+once (a line reading that folder is left out with it), and a suite's list of tasks or
+methods runs its first. Evaluations play one episode.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.docs_sessions import CliSession, PythonSession
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = ["README.md", "docs/quickstart.md", "docs/agents.md", "docs/datasets.md",
          "docs/envs/pusht.md", "docs/envs/ur3_block_push.md", "docs/envs/kitchen.md",
@@ -37,7 +40,7 @@ ELSEWHERE = {"docs/envs/lerobot.md": "plugins/lerobot_policy_imle/tests/test_plu
                                      "in the LeRobot venv"}
 #: Flag -> the value a test run uses (wall-clock, step and env-step budgets, episodes,
 #: demos, evaluations, training seeds).
-SHRINK = {"--minutes": "0.05", "--steps": "3", "--episodes": "2", "-n": "2",
+SHRINK = {"--minutes": "0.05", "--steps": "3", "--episodes": "1", "-n": "2",
           "--epochs": "1", "--env-steps": "800", "--eval-freq": "800",
           "--eval-episodes": "2", "--evals": "2", "--seeds": "0", "--n-latents": "4"}
 #: Flags whose value is a list of tasks or of a suite's methods keep its first (each is
@@ -48,22 +51,27 @@ FIRST_ITEM = ("--tasks", "--methods")
 #: (one wrapper step: an episode for ``--method episode``), 50-episode evaluations and
 #: the steering headroom's 10 episodes of each of 32 codebook latents, the DSRL
 #: settings' minutes of learning each.
-ADDED = {("imle", "demo"): {"--minutes": SHRINK["--minutes"], "--episodes": "2"},
+EPISODES = SHRINK["--episodes"]
+ADDED = {("imle", "demo"): {"--minutes": SHRINK["--minutes"], "--episodes": EPISODES},
          ("imle", "bench", "paper"): {"--minutes": SHRINK["--minutes"], "--evals": "2",
-                                      "--episodes": "2"},
-         ("imle", "bench", "wallclock"): {"--episodes": "2"},  # 50 test episodes a method
-         ("imle", "bench", "steering-headroom"): {"--episodes": "2", "--n-latents": "4"},
+                                      "--episodes": EPISODES},
+         ("imle", "bench", "wallclock"): {"--episodes": EPISODES},  # 50 test episodes a method
+         ("imle", "bench", "steering-headroom"): {"--episodes": EPISODES, "--n-latents": "4"},
          ("imle", "finetune"): {"--warm-start": "1", "--eval-episodes": "2"},
          # Two of the five settings (the others build 3x2048 networks: minutes a run).
          ("imle", "bench", "dsrl-settings"): {"--settings": "default,sac-na",
                                               "--toy-steps": "40", "--toy-seconds": "10",
                                               "--pusht-seconds": "3"}}
 BUDGETS = ("--minutes", "--steps")  # a line with one of these keeps its own
+#: Flag of a line -> flags it gets where it does not set them: a fine-tuning preset's 20
+#: critic updates per vector step become 2 (the preset's networks and critic still run).
+ADDED_WITH = {"--preset": {"--gradient-steps": "2"}}
 #: A placeholder value the docs write for the reader to choose -> the one a test uses
 #: (``DIR``: a folder of the line's own, so two lines with it do not share one).
 PLACEHOLDERS = {"S": "0", "DIR": "runs/dir_{line}"}
 #: Python keyword -> value, for the snippets; and SB3's positional ``learn(N)``.
-SHRINK_PY = {"n_steps": "3", "n_episodes": "2", "total_timesteps": "64"}
+#: One gradient step: the snippets build the paper-size UNet (about 7 s a step here).
+SHRINK_PY = {"n_steps": "1", "n_episodes": "2", "total_timesteps": "64"}
 SB3_LEARN = (r"\.learn\([\d_]+\)", ".learn(64)")
 #: Checkpoints a page reads that an hour-long suite writes -> the demos of their task:
 #: ``imle bench finetune-pusht`` (bc_20, bc_200) and ``imle bench wallclock --task ur3
@@ -75,8 +83,10 @@ MADE_ELSEWHERE = {
        "datasets/ur3_block_push/ur3_dart_200.hdf5" for dart in ("", "_dart") for m in (20, 60)},
     "results/can_imle/agent.zip": "datasets/robomimic/can_expert_200.hdf5",
 }
-#: Flags whose values a repeated line may change and still be the same line to test.
-REPEAT_FLAGS = ("--methods", "--seeds", "--out", "--regimes")
+#: Flags whose values a repeated line may change and still be the same line to test (a
+#: budget too: the same training for longer). A later line that reads what a repeat
+#: would have written in its ``--out`` folder is left out with it.
+REPEAT_FLAGS = ("--methods", "--seeds", "--out", "--regimes", "--minutes", "--steps")
 #: Commands that do not run in the test, by how they start, and why.
 SKIPPED = {
     "python3 -m venv": "the install commands: CI runs them, each in a venv of its own",
@@ -123,7 +133,10 @@ def has_robosuite() -> bool:
 def blocks(page: str) -> list[tuple[str, str, str]]:
     """(language, tags, code) of every fenced block of ``page`` (```` ```bash robomimic ````:
     language bash, tags robomimic)."""
-    text = (ROOT / page).read_text()
+    return blocks_of_text((ROOT / page).read_text())
+
+
+def blocks_of_text(text: str) -> list[tuple[str, str, str]]:
     return [(lang, tags.strip(), code)
             for lang, tags, code in re.findall(r"```(\w*)([^\n]*)\n(.*?)```", text, re.S)]
 
@@ -159,6 +172,10 @@ def shrunk(argv: list[str]) -> list[str]:
         if tuple(out[:len(start)]) == start:
             out += [part for flag, value in flags.items() if flag not in out and not (
                 flag in BUDGETS and has_budget) for part in (flag, value)]
+    for present, flags in ADDED_WITH.items():
+        if present in out:
+            out += [part for flag, value in flags.items() if flag not in out
+                    for part in (flag, value)]
     return out
 
 
@@ -187,11 +204,16 @@ def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str]
     """What the page asks a reader to run: ("sh", argv), ("py", code), ("skip", why).
     ``robomimic``: whether this venv has robosuite (default: look); with it, only the
     blocks tagged ``robomimic`` run, without it those are skipped."""
+    return steps_of_text((ROOT / page).read_text(), robomimic)
+
+
+def steps_of_text(text: str, robomimic: bool | None = None) -> list[tuple[str, list[str] | str]]:
+    """:func:`steps` of a page's text."""
     robomimic = has_robosuite() if robomimic is None else robomimic
     other_venv = ("robosuite's tasks run in the robomimic venv" if not robomimic else
                   "the main venv runs it")
-    out, seen = [], set()
-    for language, tags, code in blocks(page):
+    out, seen, left_out, written = [], set(), [], set()
+    for language, tags, code in blocks_of_text(text):
         tagged = "robomimic" in tags.split()
         if language == "python":
             why = next((r for line, r in SKIPPED_PY.items() if line in code), None)
@@ -205,12 +227,20 @@ def steps(page: str, robomimic: bool | None = None) -> list[tuple[str, list[str]
                 why = other_venv if needs_robosuite != robomimic else skip_reason(command)
                 argv = shrunk(shlex.split(command.removeprefix(ROBOMIMIC_VENV_BIN)))
                 if not why and repeat_key(argv) in seen:
-                    why = "an earlier line of the page with other methods, seeds or folder"
+                    why = ("an earlier line of the page with other methods, seeds, budget "
+                           "or folder")
+                    if "--out" in argv[:-1]:
+                        left_out.append(argv[argv.index("--out") + 1].rstrip("/") + "/")
+                if not why and any(arg.startswith(folder) for arg in argv[1:]
+                                   for folder in set(left_out) - written):
+                    why = "reads what a line left out as a repeat would have written"
                 if why:
                     out.append(("skip", f"{command}: {why}"))
                 else:
                     seen.add(repeat_key(argv))
                     out.append(("sh", argv))
+                    if "--out" in argv[:-1]:
+                        written.add(argv[argv.index("--out") + 1].rstrip("/") + "/")
     return out
 
 
@@ -252,6 +282,12 @@ def small_datasets(tmp_path_factory) -> Path:
     return out
 
 
+#: The stand-ins' UNet: a quarter of the default's width, so that every command reading one
+#: (fine-tuning, evaluation, headroom) runs its policy at a fraction of the cost; what
+#: the page's command does with a checkpoint does not depend on its width.
+STAND_IN_CONFIG = "down_dims=[16,32,64]"
+
+
 def stand_in(folder: Path, path: str, env: dict) -> None:
     """A 3-step agent of the task of :data:`MADE_ELSEWHERE`'s ``path``, where the page
     reads that checkpoint and nothing of the page has written it."""
@@ -260,73 +296,11 @@ def stand_in(folder: Path, path: str, env: dict) -> None:
         return
     out = folder / "stand_ins" / target.stem
     subprocess.run([sys.executable, "-m", "imle_agents.cli", "train", "--demos",
-                    MADE_ELSEWHERE[path], "--steps", "3", "--out", str(out), "--overwrite"],
+                    MADE_ELSEWHERE[path], "--steps", "3", "--config", STAND_IN_CONFIG,
+                    "--out", str(out), "--overwrite"],
                    cwd=folder, env=env, check=True, capture_output=True, timeout=300)
     target.parent.mkdir(parents=True, exist_ok=True)
     (out / "agent.zip").rename(target)
-
-
-#: The interpreter a page's Python blocks share: it runs each block file named on its
-#: stdin in one namespace, its own output going to a log, and answers "ok" or "failed"
-#: on the stdout it started with.
-SESSION_DRIVER = r"""
-import os, sys, traceback
-answers = os.fdopen(os.dup(1), "w")
-log = open(sys.argv[1], "a")
-os.dup2(log.fileno(), 1)
-os.dup2(log.fileno(), 2)
-namespace = {"__name__": "__main__"}
-for line in sys.stdin:
-    try:
-        path = line.strip()
-        exec(compile(open(path).read(), path, "exec"), namespace)
-        status = "ok"
-    except BaseException:
-        traceback.print_exc()
-        status = "failed"
-    sys.stdout.flush()
-    sys.stderr.flush()
-    answers.write(status + "\n")
-    answers.flush()
-"""
-
-
-class PythonSession:
-    """A page's Python blocks, run one after another in one interpreter, as a reader
-    runs them (a later block uses what an earlier one made; each block runs once)."""
-
-    def __init__(self, folder: Path, env: dict) -> None:
-        self.folder = folder / ".python_session"
-        self.folder.mkdir()
-        self.log = self.folder / "output.log"
-        self.log.touch()
-        self.blocks = 0
-        self.process = subprocess.Popen([sys.executable, "-c", SESSION_DRIVER, str(self.log)],
-                                        cwd=folder, env=env, stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, text=True)
-
-    def run(self, code: str, timeout: float = 600) -> tuple[bool, str]:
-        """(whether the block ran without an exception, its output)."""
-        import select
-
-        self.blocks += 1
-        block = self.folder / f"block_{self.blocks}.py"
-        block.write_text(code)
-        start = self.log.stat().st_size
-        self.process.stdin.write(f"{block}\n")
-        self.process.stdin.flush()
-        ready, _, _ = select.select([self.process.stdout], [], [], timeout)
-        status = self.process.stdout.readline().strip() if ready else "timed out"
-        with open(self.log) as f:
-            f.seek(start)
-            return status == "ok", f.read() + ("" if status in ("ok", "failed") else status)
-
-    def close(self) -> None:
-        self.process.stdin.close()
-        try:
-            self.process.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
 
 
 @pytest.mark.slow
@@ -334,7 +308,7 @@ class PythonSession:
 def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
     (tmp_path / "datasets").symlink_to(small_datasets)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    ran, python = 0, None
+    ran, python, cli = 0, None, None
     try:
         for kind, what in steps(page):
             if kind == "skip":
@@ -347,16 +321,14 @@ def test_every_command_of_the_page_runs(page, tmp_path, small_datasets):
                 assert what[0] == "imle", f"{page}: not an imle command: {what}"
                 for path in set(what) & set(MADE_ELSEWHERE):
                     stand_in(tmp_path, path, env)
-                result = subprocess.run([sys.executable, "-m", "imle_agents.cli", *what[1:]],
-                                        cwd=tmp_path, env=env, capture_output=True, text=True,
-                                        timeout=600)
-                assert result.returncode == 0, (
-                    f"{page}: `{' '.join(what)}` failed:\n"
-                    f"{result.stdout[-1500:]}\n{result.stderr[-3000:]}")
+                cli = cli or CliSession(tmp_path, env)
+                code, output = cli.run(what[1:], tmp_path)
+                assert code == 0, f"{page}: `{' '.join(what)}` failed:\n{output[-4000:]}"
             ran += 1
     finally:
-        if python is not None:
-            python.close()
+        for session in (python, cli):
+            if session is not None:
+                session.close()
     if not ran:
         pytest.skip(f"{page}: every block of it is for the other venv or skipped by rule")
 
@@ -373,14 +345,22 @@ def test_the_rules_cover_every_page_command_and_skip_for_a_reason():
             elif kind == "skip":
                 assert ": " in what
     assert shrunk(["imle", "demo", "--out", "d"])[-4:] == ["--minutes", "0.05",
-                                                           "--episodes", "2"]
+                                                           "--episodes", "1"]
     assert shrunk(["imle", "finetune", "a.zip", "--seed", "S"])[3:5] == ["--seed", "0"]
-    assert shrunk_python("agent.learn(f, n_steps=5_000)") == "agent.learn(f, n_steps=3)"
+    assert shrunk_python("agent.learn(f, n_steps=5_000)") == "agent.learn(f, n_steps=1)"
+    assert shrunk(["imle", "finetune", "a.zip", "--preset", "dsrl"])[-2:] == [
+        "--gradient-steps", "2"]
     assert shrunk_python("SAC(p, env).learn(25_000)") == "SAC(p, env).learn(64)"
     # A suite rerun with other methods and seeds is one line to test; another task is not.
     lines = [shlex.split(f"imle bench wallclock --task {task} --methods {m} --seeds {s}")
              for task, m, s in (("ur3", "imle", "0"), ("ur3", "flow", "1"), ("pusht", "imle", "0"))]
     assert len({repeat_key(shrunk(line)) for line in lines}) == 2
+    # The same training for longer is a repeat, and so is the evaluation of its folder.
+    page = ("```bash\nimle train --demos d.hdf5 --steps 3000 --out a\nimle eval a/agent.zip\n"
+            "imle train --demos d.hdf5 --minutes 20 --out b\nimle eval b/agent.zip\n```\n")
+    ran = [what for kind, what in steps_of_text(page, robomimic=False) if kind == "sh"]
+    assert [argv[:3] for argv in ran] == [["imle", "train", "--demos"],
+                                          ["imle", "eval", "a/agent.zip"]]
 
 
 def test_a_pages_python_blocks_share_one_interpreter_and_a_failure_is_shown(tmp_path):
@@ -402,3 +382,17 @@ def test_every_page_with_a_block_is_run():
                                                        *(ROOT / "docs").rglob("*.md")]
              if blocks(str(path.relative_to(ROOT)))}
     assert pages == set(PAGES) | set(ELSEWHERE)
+
+
+def test_a_pages_commands_run_in_forked_children_that_report_exit_code_and_output(tmp_path):
+    cli = CliSession(tmp_path, dict(os.environ))
+    try:
+        assert cli.run(["--help"], tmp_path)[0] == 0
+        code, output = cli.run(["info", "no_such_file.hdf5"], tmp_path)
+        assert code == 2 and "imle info: error" in output and "no_such_file.hdf5" in output
+        code, output = cli.run(["bench", "no-such-suite"], tmp_path)
+        assert code == 1 and "no benchmark suite 'no-such-suite'" in output
+        (tmp_path / "sub").mkdir()
+        assert cli.run(["--help"], tmp_path / "sub")[0] == 0  # each in its own folder
+    finally:
+        cli.close()

@@ -52,9 +52,15 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
 
 
 def write_results(out: Path, name: str, table: str, data: dict) -> None:
+    """``out/name.md`` (the table) and ``out/name.json`` (the data), each written to a
+    temporary name and renamed, so an interrupted suite never leaves half a file."""
+    import os
+
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.md").write_text(table + "\n")
-    (out / f"{name}.json").write_text(json.dumps(data, indent=2, default=str))
+    for suffix, text in ((".md", table + "\n"), (".json", json.dumps(data, indent=2, default=str))):
+        tmp = out / f".{name}{suffix}.tmp"
+        tmp.write_text(text)
+        os.replace(tmp, out / f"{name}{suffix}")
     print(table)
     print(f"\nwritten: {out / (name + '.md')}, {out / (name + '.json')}")
 
