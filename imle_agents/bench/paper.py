@@ -93,15 +93,21 @@ SLOW_ENVS = ("kitchen", "lift", "can", "square", "toolhang", "transport")
 
 
 def scorer(method: str, episodes: int, async_envs: bool = False):
-    """``agent -> {row: figures}`` on the test seeds, for every row of ``method``."""
+    """``agent -> {row: figures}`` on the test seeds, for every row of ``method``.
+
+    Envs stepped in this process are all rolled out at once, so the policy runs on one
+    batch of ``episodes`` observations (a DDPM chunk of 100 denoising passes costs half
+    as much per episode at 50 as at 10); envs in worker processes stay 10 workers. The
+    seeds are the same either way."""
+    n_envs = 10 if async_envs else episodes
 
     def score(agent) -> dict:
         rows = {}
         for row, consistency in policies(method):
             if consistency is not None:
                 agent.config.consistency = consistency
-            result = evaluate(agent, n_episodes=episodes, progress_bar=False,
-                              async_envs=async_envs)
+            result = evaluate(agent, n_episodes=episodes, n_envs=n_envs,
+                              progress_bar=False, async_envs=async_envs)
             rows[row] = {"success": result.success_rate, "score": result.score,
                          "mean_return": float(result.returns.mean()),
                          **result.tasks_reached()}
