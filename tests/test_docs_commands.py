@@ -56,6 +56,8 @@ ADDED = {("imle", "demo"): {"--minutes": SHRINK["--minutes"], "--episodes": EPIS
          ("imle", "bench", "paper"): {"--minutes": SHRINK["--minutes"], "--evals": "2",
                                       "--episodes": EPISODES},
          ("imle", "bench", "wallclock"): {"--episodes": EPISODES},  # 50 test episodes a method
+         # The smallest batch over the baseline's 10, episodes of 2 steps.
+         ("imle", "bench", "eval-batch"): {"--episodes": "11", "--steps": "2"},
          ("imle", "bench", "steering-headroom"): {"--episodes": EPISODES, "--n-latents": "4"},
          ("imle", "finetune"): {"--warm-start": "1", "--eval-episodes": "2"},
          # Two of the five settings (the others build 3x2048 networks: minutes a run).
