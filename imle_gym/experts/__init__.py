@@ -19,6 +19,7 @@ EXPERTS = {
     "imle/Can-v0": "imle_gym.experts.robomimic_experts:CanExpert",
     "imle/Square-v0": "imle_gym.experts.robomimic_experts:SquareExpert",
     "imle/ToolHang-v0": "imle_gym.experts.toolhang_expert:ToolHangExpert",
+    "imle/Transport-v0": "imle_gym.experts.transport_expert:TransportExpert",
     "imle/Kitchen-v0": "imle_gym.experts.kitchen_expert:KitchenExpert",
 }
 
@@ -26,11 +27,8 @@ EXPERTS = {
 def make_expert(env_id: str):
     """The scripted expert for ``env_id``; a clear error where none exists."""
     if env_id not in EXPERTS:
-        hint = "Record demos by teleoperation or load a file you have instead."
-        if env_id == "imle/Transport-v0":
-            hint = ("Train from robomimic's own demo file for this task instead (e.g. its "
-                    "proficient-human low_dim file): imle train --demos FILE; the file sets "
-                    "up the env.")
+        hint = ("Record demos by teleoperation or load a file you have instead (imle "
+                "train --demos FILE takes robomimic's, LeRobot's and Minari's own files).")
         raise MissingKey(
             f"no scripted expert for {env_id!r}; experts exist for {sorted(EXPERTS)}. {hint}"
         )

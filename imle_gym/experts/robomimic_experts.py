@@ -50,6 +50,7 @@ class StagedExpert:
     approach_tol = 0.004  # xy distance over the grasp point that ends the approach
     descend_tol = 0.008  # distance to the grasp point that ends the descent
     stall_dz: float | None = None  # a descent stalled this close in z also ends it
+    arm = "robot0"  # the robot whose observations it reads (Transport has two)
 
     def __init__(self) -> None:
         self.rng = np.random.default_rng(0)
@@ -68,8 +69,8 @@ class StagedExpert:
     def act(self, view) -> np.ndarray:
         tf = _transforms()
         obs = view.obs
-        eef = np.asarray(obs["robot0_eef_pos"], float)
-        rot = tf.quat2mat(np.asarray(obs["robot0_eef_quat"], float))
+        eef = np.asarray(obs[f"{self.arm}_eef_pos"], float)
+        rot = tf.quat2mat(np.asarray(obs[f"{self.arm}_eef_quat"], float))
         if self.home is None:
             self.home = rot.copy()
         while True:
@@ -125,9 +126,9 @@ class StagedExpert:
 
     def squeezed(self, view) -> bool:
         """The gripper has closed for the episode's minimum time and its fingers stopped."""
-        fingers = np.asarray(view.obs["robot0_gripper_qpos"])
+        fingers = np.asarray(view.obs[f"{self.arm}_gripper_qpos"])
         moved = fingers[0] - fingers[1] < 0.075  # they have started to close (0.08 open)
-        still = np.abs(np.asarray(view.obs["robot0_gripper_qvel"])).max() < 0.01
+        still = np.abs(np.asarray(view.obs[f"{self.arm}_gripper_qvel"])).max() < 0.01
         return self.timer >= self.squeeze and ((moved and still) or self.timer > 30)
 
     @staticmethod

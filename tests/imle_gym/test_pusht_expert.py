@@ -78,6 +78,6 @@ def test_keypoint_error_is_zero_at_goal_only():
 def test_unknown_env_has_no_expert():
     with pytest.raises(KeyError, match="no scripted expert"):
         make_expert("imle/Nothing-v0")
-    # The paper task still without one names what to train from instead.
-    with pytest.raises(KeyError, match="robomimic's own demo file.*imle train --demos"):
-        make_expert("imle/Transport-v0")
+    # A task without one (the real robot) names what to record or train from instead.
+    with pytest.raises(KeyError, match="teleoperation.*imle train --demos FILE"):
+        make_expert("imle/RealRobot-v0")

@@ -83,7 +83,8 @@ def test_bad_actions_and_states_are_refused():
 
 
 @pytest.mark.parametrize("env_id,seeds", [("imle/Lift-v0", range(4)), ("imle/Can-v0", range(2)),
-                                          ("imle/ToolHang-v0", range(2))])
+                                          ("imle/ToolHang-v0", range(2)),
+                                          ("imle/Transport-v0", [0, 3])])
 def test_experts_succeed_and_replay(env_id, seeds):
     episodes = [run_episode(env_id, s) for s in seeds]
     assert all(e.success for e in episodes)
