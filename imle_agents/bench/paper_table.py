@@ -33,7 +33,7 @@ OUR_DATA = {"pusht": "200 scripted-expert demos",
             "kitchen": "200 scripted-expert demos (four tasks each)",
             "lift": "200 scripted-expert demos", "can": "200 scripted-expert demos",
             "square": "100 scripted-expert demos", "toolhang": "100 scripted-expert demos",
-            "transport": "no shipped demos"}
+            "transport": "70 scripted-expert demos"}
 
 
 #: The value a task's cells report, where it is not the success rate.

@@ -19,18 +19,20 @@ SHIPPED = {
     "can": ("robomimic/can_expert_200.hdf5", "imle/Can-v0", 200),
     "square": ("robomimic/square_expert_100.hdf5", "imle/Square-v0", 100),
     "toolhang": ("robomimic/toolhang_expert_100.hdf5", "imle/ToolHang-v0", 100),
+    "transport": ("robomimic/transport_expert_70.hdf5", "imle/Transport-v0", 70),
 }
 #: What else ``imle collect`` was given for a file.
 COLLECT_FLAGS = {"ur3_dart": " --action-noise 0.01"}
 #: Tasks registered as envs with no scripted expert yet, so no shipped demos: a user
-#: brings a file (robomimic's own downloads load unchanged).
-NOT_SHIPPED = {"transport": "imle/Transport-v0"}
+#: brings a file (robomimic's own downloads load unchanged). Every task of the paper
+#: has its demos now; a new env without an expert goes here.
+NOT_SHIPPED: dict[str, str] = {}
 
 
 def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
     """The path of a shipped demo file (a name of :data:`SHIPPED`: ``"pusht"``, ``"ur3"``,
     ``"ur3_dart"`` (UR3 recorded with action noise), ``"kitchen"``, ``"lift"``, ``"can"``,
-    ``"square"``, ``"toolhang"``)."""
+    ``"square"``, ``"toolhang"``, ``"transport"``)."""
     from imle_gym.errors import MissingKey
 
     if name in NOT_SHIPPED:

@@ -82,10 +82,11 @@ def test_robomimics_file_utils_reads_the_robosuite_env_metadata(can_file, torchv
     assert shapes["all_shapes"]["object"] == [14]
 
 
-@pytest.mark.parametrize("name,task,object_size", [
-    ("lift", "Lift", 10), ("can", "PickPlaceCan", 14), ("square", "NutAssemblySquare", 14),
-    ("toolhang", "ToolHang", 44)])
-def test_robomimic_reads_every_shipped_robomimic_file(name, task, object_size,
+@pytest.mark.parametrize("name,task,object_size,robots", [
+    ("lift", "Lift", 10, 1), ("can", "PickPlaceCan", 14, 1),
+    ("square", "NutAssemblySquare", 14, 1), ("toolhang", "ToolHang", 44, 1),
+    ("transport", "TwoArmTransport", 41, 2)])
+def test_robomimic_reads_every_shipped_robomimic_file(name, task, object_size, robots,
                                                       torchvision_stand_in):
     import robomimic.utils.file_utils as FileUtils
     import robomimic.utils.obs_utils as ObsUtils
@@ -93,16 +94,28 @@ def test_robomimic_reads_every_shipped_robomimic_file(name, task, object_size,
 
     from imle_gym.demos.shipped import shipped_demos
 
+    keys = LOW_DIM + [k.replace("robot0", "robot1") for k in LOW_DIM[1:]] * (robots == 2)
     path = str(shipped_demos(name))
     meta = FileUtils.get_env_metadata_from_dataset(path)
     assert meta["env_name"] == task and meta["type"] == 1
-    shapes = FileUtils.get_shape_metadata_from_dataset(path, all_obs_keys=LOW_DIM)
-    assert shapes["ac_dim"] == 7 and shapes["all_shapes"]["object"] == [object_size]
-    ObsUtils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": LOW_DIM, "rgb": []}})
-    ds = SequenceDataset(hdf5_path=path, obs_keys=LOW_DIM, dataset_keys=("actions",),
+    shapes = FileUtils.get_shape_metadata_from_dataset(path, all_obs_keys=keys)
+    assert shapes["ac_dim"] == 7 * robots and shapes["all_shapes"]["object"] == [object_size]
+    ObsUtils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": keys, "rgb": []}})
+    ds = SequenceDataset(hdf5_path=path, obs_keys=keys, dataset_keys=("actions",),
                          seq_length=4, hdf5_cache_mode=None, filter_by_attribute="valid")
     ours = demos.load(path)
     first = next(e for e in ours if e.name == ds.demos[0])
     item = ds[0]
-    np.testing.assert_allclose(item["obs"]["object"], first.obs["state"][:4, 9:], rtol=1e-6)
+    np.testing.assert_allclose(item["obs"]["object"], first.obs["state"][:4, 9 * robots:],
+                               rtol=1e-6)
     np.testing.assert_allclose(item["actions"], first.actions[:4], rtol=1e-6)
+
+
+def test_the_shipped_transport_file_replays_to_success():
+    """A shipped two-arm demo, replayed from its first state with its own MJCF, reaches
+    the task's success as recorded (both arms' actions drive the same simulator)."""
+    from imle_gym.demos.replay import replay
+    from imle_gym.demos.shipped import shipped_demos
+
+    report = replay(demos.load(shipped_demos("transport")), 0)
+    assert report.recorded_success and report.replayed_success
