@@ -37,7 +37,20 @@ for line in sys.stdin:
 """
 
 
-class PythonSession:
+class DriverSession:
+    """A driver interpreter fed requests on its stdin (``self.process``)."""
+
+    process: subprocess.Popen
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        try:
+            self.process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+
+
+class PythonSession(DriverSession):
     """A page's Python blocks, run one after another in one interpreter, as a reader
     runs them (a later block uses what an earlier one made; each block runs once)."""
 
@@ -66,13 +79,6 @@ class PythonSession:
         with open(self.log) as f:
             f.seek(start)
             return status == "ok", f.read() + ("" if status in ("ok", "failed") else status)
-
-    def close(self) -> None:
-        self.process.stdin.close()
-        try:
-            self.process.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
 
 
 #: The process a page's ``imle`` commands fork from: it imports the package (torch,
@@ -119,7 +125,7 @@ for line in sys.stdin:
 """
 
 
-class CliSession:
+class CliSession(DriverSession):
     """A page's ``imle`` commands, each in a fresh child forked from one interpreter that
     has imported the package already (the import is about 2 s of every command here)."""
 
@@ -147,9 +153,3 @@ class CliSession:
         output = log.read_text(errors="replace") if log.exists() else ""
         return code, output + ("" if ready else f"\n(killed after {timeout:.0f} s)")
 
-    def close(self) -> None:
-        self.process.stdin.close()
-        try:
-            self.process.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            self.process.kill()

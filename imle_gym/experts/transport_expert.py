@@ -129,10 +129,12 @@ class TransportArm(StagedExpert):
             self.hold, self.hold_rot = eef.copy(), rot.copy()
         return self.hold, self.hold_rot
 
-    def release(self, view, eef, rot):
+    def release(self, view, eef, rot, patience: int = 30):
+        """Open where the hand is; done once the fingers are apart (or after ``patience``
+        steps)."""
         target, target_rot = self.hold_still(eef, rot)
         return target, target_rot, OPEN, (self.fingers_open(view) and self.timer > 6) or \
-            self.timer > 30
+            self.timer > patience
 
     def rise(self, view, eef, rot):
         target, target_rot = self.hold_still(eef, rot)
@@ -204,9 +206,8 @@ class HammerArm(TransportArm):
         return target, target_rot, CLOSE, self.partner.has_hammer
 
     def let_go(self, view, eef, rot):
-        target, target_rot = self.hold_still(eef, rot)
-        return target, target_rot, OPEN, (self.fingers_open(view) and self.timer > 6) or \
-            self.timer > 40
+        """Open on the hammer arm 1 now holds."""
+        return self.release(view, eef, rot, patience=40)
 
     def back_off(self, view, eef, rot):
         """Straight up off the handle (backing along it would push the head), then away."""
