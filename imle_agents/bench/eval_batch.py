@@ -15,34 +15,18 @@ cost.
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 from imle_agents.bench.common import machine, markdown_table, write_results
+from imle_agents.bench.eval_speed import seconds_to_evaluate, untrained_agent
 
+PUSHT = "imle/PushT-v0"
 METHODS = {"diffusion": ("Diffusion (DDPM 100)", "DiffusionAgent", {}),
            "flow": ("Flow (1 step)", "FlowMatchingAgent", {"n_inference_steps": 1}),
            "imle": ("IMLE (plain)", "IMLEAgent", {"consistency": False})}
 
 
-def untrained_pusht_agent(method: str):
-    import imle_agents
-    import imle_gym
-    from imle_agents.bench.speed import untrained
-    from imle_agents.common.presets import cpu_preset
-
-    _, cls_name, extra = METHODS[method]
-    cls = getattr(imle_agents, cls_name)
-    env = imle_gym.make("imle/PushT-v0")
-    agent = untrained(cls, env.observation_space, {**cpu_preset(cls), **extra},
-                      action_space=env.action_space)
-    agent.env_id, agent.env_kwargs = "imle/PushT-v0", {}
-    env.close()
-    return agent
-
-
 def main(argv: list[str] | None = None) -> None:
-    from imle_agents.evaluation import evaluate
     from imle_gym.errors import InvalidInput
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -61,13 +45,11 @@ def main(argv: list[str] | None = None) -> None:
             "methods": {}}
     rows = []
     for method in methods:
-        agent = untrained_pusht_agent(method)
-        seconds = {}
-        for n_envs in (10, args.episodes):
-            start = time.perf_counter()
-            evaluate(agent, n_episodes=args.episodes, n_envs=n_envs, progress_bar=False,
-                     env_kwargs={"max_episode_steps": args.steps})
-            seconds[n_envs] = time.perf_counter() - start
+        _, cls_name, settings = METHODS[method]
+        agent = untrained_agent(PUSHT, {}, cls_name, settings)
+        seconds = {n_envs: seconds_to_evaluate(agent, PUSHT, args.episodes, n_envs=n_envs,
+                                               env_kwargs={"max_episode_steps": args.steps})
+                   for n_envs in (10, args.episodes)}
         data["methods"][method] = {str(k): v for k, v in seconds.items()}
         name = METHODS[method][0]
         rows.append([name, f"{seconds[10] / args.episodes:.3f}",

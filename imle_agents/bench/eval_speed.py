@@ -23,22 +23,33 @@ CASES = {"Push-T state": ("imle/PushT-v0", {"obs_type": "state"}),
          "UR3 pixels_agent_pos": ("imle/UR3BlockPush-v0", {"obs_type": "pixels_agent_pos"})}
 
 
-def untrained_agent(env_id: str, env_kwargs: dict):
+def untrained_agent(env_id: str, env_kwargs: dict, cls_name: str = "IMLEAgent",
+                    settings: dict | None = None):
+    """An untrained agent of ``cls_name`` with the CPU preset (and ``settings``) for the
+    env's spaces: evaluation speed does not depend on the weights."""
+    import imle_agents
     import imle_gym
-    from imle_agents import IMLEAgent
     from imle_agents.bench.speed import untrained
     from imle_agents.common.presets import cpu_preset
 
+    cls = getattr(imle_agents, cls_name)
     env = imle_gym.make(env_id, **env_kwargs)
-    agent = untrained(IMLEAgent, env.observation_space, cpu_preset(IMLEAgent),
+    agent = untrained(cls, env.observation_space, {**cpu_preset(cls), **(settings or {})},
                       action_space=env.action_space)
     env.close()
     return agent
 
 
-def main() -> None:
+def seconds_to_evaluate(agent, env_id: str, episodes: int, **kwargs) -> float:
+    """Wall time of one ``evaluate`` call (``kwargs`` go to it)."""
     from imle_agents.evaluation import evaluate
 
+    start = time.perf_counter()
+    evaluate(agent, env_id, episodes, progress_bar=False, **kwargs)
+    return time.perf_counter() - start
+
+
+def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--n-envs", type=int, default=10)
@@ -50,12 +61,9 @@ def main() -> None:
     for name, (env_id, env_kwargs) in CASES.items():
         agent = untrained_agent(env_id, env_kwargs)
         kwargs = {**env_kwargs, "max_episode_steps": args.steps}
-        seconds = {}
-        for mode in (False, True):
-            start = time.perf_counter()
-            evaluate(agent, env_id, args.episodes, n_envs=args.n_envs, env_kwargs=kwargs,
-                     progress_bar=False, async_envs=mode)
-            seconds["async" if mode else "sync"] = time.perf_counter() - start
+        seconds = {"async" if mode else "sync": seconds_to_evaluate(
+            agent, env_id, args.episodes, n_envs=args.n_envs, env_kwargs=kwargs,
+            async_envs=mode) for mode in (False, True)}
         data["cases"][name] = seconds
         steps = args.episodes * args.steps
         rows.append([name, f"{steps / seconds['sync']:,.0f}", f"{steps / seconds['async']:,.0f}",
