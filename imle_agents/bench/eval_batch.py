@@ -39,6 +39,8 @@ def main(argv: list[str] | None = None) -> None:
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise InvalidInput(f"unknown method {unknown[0]!r}: choose from {', '.join(METHODS)}")
+    if args.steps < 1:
+        raise InvalidInput(f"--steps must be at least 1 step an episode, got {args.steps}")
     if args.episodes <= 10:
         raise InvalidInput("--episodes must be over 10 (the batch of 10 is the baseline)")
     data = {"machine": machine(), "episodes": args.episodes, "steps": args.steps,

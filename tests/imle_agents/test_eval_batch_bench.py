@@ -25,3 +25,5 @@ def test_eval_batch_bench_refuses_an_unknown_method_and_a_batch_of_ten():
         main(["--methods", "ddim"])
     with pytest.raises(InvalidInput, match="over 10"):
         main(["--episodes", "10"])
+    with pytest.raises(InvalidInput, match="--steps must be at least 1"):
+        main(["--steps", "0"])
