@@ -38,7 +38,7 @@ from tqdm.auto import tqdm
 
 from imle_agents import AGENTS
 from imle_agents.bench.common import add_device_argument, machine
-from imle_agents.bench.paper_table import PAPER, summarise
+from imle_agents.bench.paper_table import PAPER, SHIPPED_FOR, summarise
 from imle_agents.bench.wallclock import make_agent, train, write_json
 from imle_agents.common.callbacks import TimedEvalCallback
 from imle_agents.evaluation import evaluate
@@ -66,10 +66,6 @@ REQUIRES = {"pusht": ("pymunk", 'pip install -e ".[pusht]" -c constraints.txt'),
             "kitchen": ("gymnasium_robotics", 'pip install -e ".[kitchen]" -c constraints.txt'),
             **{t: ("robosuite", ROBOMIMIC_VENV)
                for t in ("lift", "can", "square", "toolhang", "transport")}}
-#: The shipped file a task trains on where it is not the task's own name: UR3's demos
-#: recorded with action noise (DART), 68-72% against 18-34% for the clean ones at 20
-#: minutes (docs/datasets.md).
-SHIPPED_FOR = {"ur3": "ur3_dart"}
 SMALL, SUBSET_SEED = 20, 0  # the 20-demo regime: the same draw for every method and seed
 QUICK = {"minutes": 2.0, "evals": 3, "episodes": 20}
 

@@ -14,11 +14,13 @@ runs keep Push-T's success (coverage above 95%) too.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
 from imle_agents.bench.common import markdown_table
+from imle_gym.demos.shipped import SHIPPED
 
 PAPER = json.loads((Path(__file__).with_name("paper_table2.json")).read_text())
 TASK_LABELS = {"pusht": "Push-T", "ur3": "UR3 Block Push", "kitchen": "Kitchen",
@@ -27,13 +29,35 @@ TASK_LABELS = {"pusht": "Push-T", "ur3": "UR3 Block Push", "kitchen": "Kitchen",
 ROW_LABELS = {"imle": "IMLE Policy", "imle_no_consistency": "IMLE Policy (w/out consistency)",
               "diffusion": "Diffusion Policy (DDPM 100)", "flow": "Flow Matching (1 step)"}
 REGIME_LABELS = {"full": "100% dataset", "20": "20 demos"}
-#: How our data differs from the paper's, per task (the table's notes).
-OUR_DATA = {"pusht": "200 scripted-expert demos",
-            "ur3": "200 scripted-expert demos recorded with 1 cm action noise (DART)",
+#: The shipped file each task trains on, where it is not the task's own name: demos
+#: recorded with action noise (DART). UR3: 68-72% against 18-34% for the clean ones at 20
+#: minutes (docs/datasets.md); Kitchen: p2/p3 higher, p4 level at equal gradient steps
+#: (docs/envs/kitchen.md).
+SHIPPED_FOR = {"ur3": "ur3_dart", "kitchen": "kitchen_dart"}
+#: How the shipped files (:data:`SHIPPED`'s names) differ from the paper's data: the notes.
+OUR_DATA = {"pusht": "200 scripted-expert demos", "ur3": "200 scripted-expert demos",
+            "ur3_dart": "200 scripted-expert demos recorded with 1 cm action noise (DART)",
             "kitchen": "200 scripted-expert demos (four tasks each)",
+            "kitchen_dart": "200 scripted-expert demos (four tasks each) recorded with 0.1 "
+                            "action noise (DART)",
             "lift": "200 scripted-expert demos", "can": "200 scripted-expert demos",
             "square": "100 scripted-expert demos", "toolhang": "100 scripted-expert demos",
             "transport": "70 scripted-expert demos"}
+#: A run's ``demos`` (as ``shown_path`` writes it) -> the shipped file's name.
+SHIPPED_PATHS = {f"datasets/{relative}": name for name, (relative, _, _) in SHIPPED.items()}
+
+
+def our_data(task: str, runs: list[dict]) -> str:
+    """What the task's runs trained on (the task's shipped file where none ran): a shipped
+    file's note, or a user's file by its path."""
+    used: dict[str, int] = {}  # file -> its size (the largest regime trained on it)
+    for r in runs:
+        if r["task"] == task:
+            used[r["demos"]] = max(used.get(r["demos"], 0), r["n_demos"])
+    if not used:
+        return OUR_DATA[SHIPPED_FOR.get(task, task)]
+    return ", ".join(OUR_DATA[SHIPPED_PATHS[path]] if path in SHIPPED_PATHS
+                     else f"{n} demos of {path}" for path, n in sorted(used.items()))
 
 
 #: The value a task's cells report, where it is not the success rate.
@@ -104,7 +128,8 @@ def table(runs: list[dict], skipped: list[str]) -> str:
             f"{t} {_budget(b)}" for t, b in budgets.items()) or "none run") + ". Machine: "
         + (", ".join(machines) or "-") + f". In brackets: {PAPER['source']} ({PAPER['metric']}).")
     text += "\n\nData: " + "; ".join(
-        f"{TASK_LABELS[t]}: ours {OUR_DATA[t]}, the paper's {PAPER['data'][t]}" for t in tasks)
+        f"{TASK_LABELS[t]}: ours {our_data(t, runs)}, the paper's {PAPER['data'][t]}"
+        for t in tasks)
     text += ". The 20-demo block trains every method on the same 20 demos (a fixed draw)."
     if skipped:
         text += "\n\nNot run here: " + "; ".join(skipped) + "."
@@ -176,7 +201,9 @@ def plot(path: Path, runs: list[dict]) -> None:
     for ax in list(axes.flat)[len(tasks):]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, dpi=120, format="png")
+    os.replace(tmp, path)
     plt.close(fig)
 
 
@@ -189,7 +216,9 @@ def summarise(folder: Path, skipped: list[str] | None = None) -> str:
     if pairs:
         text += "\n\nTemporal consistency, paired on each trained IMLE agent:\n\n" + pairs
     out = folder.parent / f"{folder.name}.md"
-    out.write_text(text + "\n")
+    tmp = out.with_name(f".{out.name}.tmp")  # renamed into place: never half a table
+    tmp.write_text(text + "\n")
+    os.replace(tmp, out)
     plot(folder.parent / f"{folder.name}.png", runs)
     print(text)
     print(f"\nwritten: {out}, {out.with_suffix('.png')}")

@@ -15,6 +15,7 @@ SHIPPED = {
     "ur3": ("ur3_block_push/ur3_expert_200.hdf5", "imle/UR3BlockPush-v0", 200),
     "ur3_dart": ("ur3_block_push/ur3_dart_200.hdf5", "imle/UR3BlockPush-v0", 200),
     "kitchen": ("kitchen/kitchen_expert_200.hdf5", "imle/Kitchen-v0", 200),
+    "kitchen_dart": ("kitchen/kitchen_dart_200.hdf5", "imle/Kitchen-v0", 200),
     "lift": ("robomimic/lift_expert_200.hdf5", "imle/Lift-v0", 200),
     "can": ("robomimic/can_expert_200.hdf5", "imle/Can-v0", 200),
     "square": ("robomimic/square_expert_100.hdf5", "imle/Square-v0", 100),
@@ -22,7 +23,7 @@ SHIPPED = {
     "transport": ("robomimic/transport_expert_70.hdf5", "imle/Transport-v0", 70),
 }
 #: What else ``imle collect`` was given for a file.
-COLLECT_FLAGS = {"ur3_dart": " --action-noise 0.01"}
+COLLECT_FLAGS = {"ur3_dart": " --action-noise 0.01", "kitchen_dart": " --action-noise 0.1"}
 #: Tasks registered as envs with no scripted expert yet, so no shipped demos: a user
 #: brings a file (robomimic's own downloads load unchanged). Every task of the paper
 #: has its demos now; a new env without an expert goes here.
@@ -31,7 +32,8 @@ NOT_SHIPPED: dict[str, str] = {}
 
 def shipped_demos(name: str = "pusht", must_exist: bool = True) -> Path:
     """The path of a shipped demo file (a name of :data:`SHIPPED`: ``"pusht"``, ``"ur3"``,
-    ``"ur3_dart"`` (UR3 recorded with action noise), ``"kitchen"``, ``"lift"``, ``"can"``,
+    ``"ur3_dart"`` (UR3 recorded with action noise), ``"kitchen"``, ``"kitchen_dart"``,
+    ``"lift"``, ``"can"``,
     ``"square"``, ``"toolhang"``, ``"transport"``)."""
     from imle_gym.errors import MissingKey
 

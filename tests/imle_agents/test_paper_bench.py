@@ -100,13 +100,14 @@ def test_a_demo_file_of_another_task_is_refused(tmp_path, monkeypatch):
               "--out", str(tmp_path))
 
 
-def fake_run(task, regime, method, seed, successes, scores=None):
+def fake_run(task, regime, method, seed, successes, scores=None, demos=None):
     evaluations = [{"step": 10 * (i + 1), "train_minutes": float(i + 1),
                     "rows": {row: {"success": s[i],
                                    **({"score": scores[row][i]} if scores else {})}
                              for row, s in successes.items()}}
                    for i in range(len(next(iter(successes.values()))))]
     return {"task": task, "regime": regime, "method": method, "seed": seed,
+            "demos": demos or f"datasets/{task}.hdf5", "n_demos": 20 if regime == "20" else 200,
             "budget": {"minutes": 4}, "evals": 4, "episodes": 50,
             "evaluations": evaluations, "machine": {"cpu": "test cpu"}}
 
@@ -120,7 +121,8 @@ def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
                                                "imle_no_consistency": [0.3, 0.3, 0.3, 0.3]}),
             fake_run("can", "full", "diffusion", 0, {"diffusion": [0.9, 1.0, 0.9, 0.8]}),
             fake_run("pusht", "full", "flow", 0, {"flow": [0.0, 0.02, 0.04, 0.0]},
-                     scores={"flow": [0.3, 0.6, 0.5, 0.4]})]
+                     scores={"flow": [0.3, 0.6, 0.5, 0.4]},
+                     demos="datasets/pusht/pusht_expert_200.hdf5")]
     for r in runs:
         paper.write_json(folder / f"{r['task']}_{r['regime']}_{r['method']}_seed{r['seed']}.json",
                          r)
@@ -133,6 +135,11 @@ def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
     assert "not run (-)" in text  # Kitchen has no 20-demo block in the paper
     assert "training seeds [0, 1]" in text and "test cpu" in text and "can 4 min" in text
     assert "Not run here: lift needs robosuite" in text
+    # The data notes name what each task's runs trained on: a shipped file by its note, a
+    # user's file by its path and size, a task that did not run by the file it would use.
+    assert "Push-T: ours 200 scripted-expert demos, the paper's" in text
+    assert "Can: ours 200 demos of datasets/can.hdf5, the paper's" in text
+    assert "UR3 Block Push: ours 200 scripted-expert demos recorded with 1 cm" in text
     assert "| Can | 20 demos | 0.50/0.45 | 0.30/0.30 | +0.15 | +0.01 | 2 |" in text
     assert (tmp_path / "paper.png").exists()
 

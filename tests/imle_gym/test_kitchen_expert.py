@@ -84,3 +84,25 @@ def test_shipped_demos_replay_and_record_their_orders():
     report = replay(ds, 3, render=False)
     assert report.max_state_error == 0 and report.replayed_success
     assert np.all(np.abs(ds.episodes[3].actions) <= 1.0)
+
+
+def test_shipped_dart_demos_are_the_documented_command_and_replay():
+    """kitchen_dart_200.hdf5: the expert recorded with 0.1 of action noise (DART)."""
+    from imle_gym import demos
+    from imle_gym.demos.replay import replay
+    from imle_gym.demos.shipped import shipped_demos
+    from imle_gym.experts.collect import run_episode
+
+    ds = demos.load(shipped_demos("kitchen_dart"))
+    assert len(ds) == 200 and ds.env_id == ENV_ID and ds.success_rate == 1.0
+    assert {e.attrs["action_noise"] for e in ds.episodes} == {0.1}
+    assert len({e.attrs["strategy"] for e in ds.episodes}) == 24
+    seeds = [int(e.attrs["seed"]) for e in ds.episodes]
+    assert seeds[0] == 0 and max(seeds) == 276  # 77 of seeds 0..276 failed, as the card says
+    # Its first demo is what `imle collect ... --seed 0 --action-noise 0.1` records.
+    again = run_episode(ENV_ID, 0, {"obs_type": "state"}, action_noise=0.1)
+    np.testing.assert_array_equal(again.executed_actions, ds[0].executed_actions)
+    np.testing.assert_array_equal(again.actions, ds[0].actions)
+    # Replay plays what was executed, so the noisy demo still reproduces exactly.
+    report = replay(ds, 3, render=False)
+    assert report.max_state_error == 0 and report.replayed_success
