@@ -341,9 +341,12 @@ def test_the_rules_cover_every_page_command_and_skip_for_a_reason():
     for page in PAGES:
         for kind, what in steps(page):
             if kind == "sh":
+                added = {flag: value for start, flags in ADDED.items()
+                         if tuple(what[:len(start)]) == start for flag, value in flags.items()}
                 for flag, value in SHRINK.items():
-                    if flag in what:
-                        assert what[what.index(flag) + 1] == value, (page, what)
+                    if flag in what:  # the shrunk value, or the one a suite gets added
+                        assert what[what.index(flag) + 1] in (value, added.get(flag)), \
+                            (page, what)
             elif kind == "skip":
                 assert ": " in what
     assert shrunk(["imle", "demo", "--out", "d"])[-4:] == ["--minutes", "0.05",
