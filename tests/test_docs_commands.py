@@ -161,6 +161,12 @@ def skip_reason(command: str) -> str | None:
     return None
 
 
+def added_flags(argv: list[str]) -> dict[str, str]:
+    """The flags :data:`ADDED` gives a command by how it starts (where it lacks them)."""
+    return {flag: value for start, flags in ADDED.items()
+            if tuple(argv[:len(start)]) == start for flag, value in flags.items()}
+
+
 def shrunk(argv: list[str]) -> list[str]:
     line = f"{zlib.crc32(' '.join(argv).encode()):08x}"
     out = [PLACEHOLDERS.get(arg, arg).format(line=line) for arg in argv]
@@ -169,11 +175,9 @@ def shrunk(argv: list[str]) -> list[str]:
             out[i + 1] = SHRINK[arg]
         elif arg in FIRST_ITEM:
             out[i + 1] = out[i + 1].split(",")[0]
-    for start, flags in ADDED.items():
-        has_budget = any(flag in out for flag in BUDGETS)
-        if tuple(out[:len(start)]) == start:
-            out += [part for flag, value in flags.items() if flag not in out and not (
-                flag in BUDGETS and has_budget) for part in (flag, value)]
+    has_budget = any(flag in out for flag in BUDGETS)
+    out += [part for flag, value in added_flags(out).items() if flag not in out and not (
+        flag in BUDGETS and has_budget) for part in (flag, value)]
     for present, flags in ADDED_WITH.items():
         if present in out:
             out += [part for flag, value in flags.items() if flag not in out
@@ -341,8 +345,7 @@ def test_the_rules_cover_every_page_command_and_skip_for_a_reason():
     for page in PAGES:
         for kind, what in steps(page):
             if kind == "sh":
-                added = {flag: value for start, flags in ADDED.items()
-                         if tuple(what[:len(start)]) == start for flag, value in flags.items()}
+                added = added_flags(what)
                 for flag, value in SHRINK.items():
                     if flag in what:  # the shrunk value, or the one a suite gets added
                         assert what[what.index(flag) + 1] in (value, added.get(flag)), \
