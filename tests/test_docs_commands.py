@@ -77,13 +77,16 @@ SHRINK_PY = {"n_steps": "1", "n_episodes": "2", "total_timesteps": "64"}
 SB3_LEARN = (r"\.learn\([\d_]+\)", ".learn(64)")
 #: Checkpoints a page reads that an hour-long suite writes -> the demos of their task:
 #: ``imle bench finetune-pusht`` (bc_20, bc_200) and ``imle bench wallclock --task ur3
-#: --save-agents`` at 20 and 60 minutes; the Can agent of docs/agents.md's robomimic run.
+#: --save-agents`` at 20 and 60 minutes; the Can agent of docs/agents.md's robomimic run;
+#: the Kitchen agent of ``imle bench paper`` that docs/envs/kitchen.md reads.
 MADE_ELSEWHERE = {
     "results/finetune_pusht/bc_20.zip": "datasets/pusht/pusht_expert_200.hdf5",
     "results/finetune_pusht/bc_200.zip": "datasets/pusht/pusht_expert_200.hdf5",
     **{f"results/bench_amd/wallclock_ur3{dart}/imle_{m}min_seed0.zip":
        "datasets/ur3_block_push/ur3_dart_200.hdf5" for dart in ("", "_dart") for m in (20, 60)},
     "results/can_imle/agent.zip": "datasets/robomimic/can_expert_200.hdf5",
+    # The grid's Kitchen hour (its agent is not committed: 68 MB).
+    "benchmarks/paper/kitchen_full_imle_seed0.zip": "datasets/kitchen/kitchen_dart_200.hdf5",
 }
 #: Flags whose values a repeated line may change and still be the same line to test (a
 #: budget too: the same training for longer). A later line that reads what a repeat
