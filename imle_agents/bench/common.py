@@ -45,6 +45,21 @@ def add_device_argument(parser) -> None:
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ...")
 
 
+def load_state_agent(checkpoint: str, env_id: str, what: str):
+    """The agent of ``checkpoint`` on CPU, refused by name unless it was trained on
+    ``env_id``'s state observations (``what``: the suite's agents, e.g. "UR3 state
+    agents")."""
+    from imle_agents.common.checkpoint import read_meta
+    from imle_agents.common.registry import checkpoint_agent_class
+    from imle_gym.errors import InvalidInput
+
+    agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint, device="cpu")
+    if agent.env_id != env_id or agent.env_kwargs.get("obs_type", "state") != "state":
+        raise InvalidInput(f"{checkpoint} was trained on {agent.env_id} "
+                           f"{agent.env_kwargs}; this suite reads {what}")
+    return agent
+
+
 def markdown_table(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]

@@ -22,13 +22,11 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 import imle_gym
-from imle_agents.bench.common import markdown_table, write_measured
-from imle_agents.common.checkpoint import read_meta
-from imle_agents.common.registry import checkpoint_agent_class
+from imle_agents.bench.common import load_state_agent, markdown_table, write_measured
 from imle_gym.envs.kitchen.env import ARM_JOINTS
-from imle_gym.errors import InvalidInput
 
 ENV_ID = "imle/Kitchen-v0"
 SEED0 = 100_000
@@ -71,12 +69,7 @@ class AgentActor:
 
     def __init__(self, checkpoint: str) -> None:
         self.name = checkpoint
-        self.agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint,
-                                                                          device="cpu")
-        if self.agent.env_id != ENV_ID or self.agent.env_kwargs.get("obs_type",
-                                                                    "state") != "state":
-            raise InvalidInput(f"{checkpoint} was trained on {self.agent.env_id} "
-                               f"{self.agent.env_kwargs}; this suite reads Kitchen state agents")
+        self.agent = load_state_agent(checkpoint, ENV_ID, "Kitchen state agents")
 
     def start(self, env, seed: int) -> None:
         self.agent.reset()
@@ -152,14 +145,26 @@ def main() -> None:
         raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
     actors = ([ExpertActor()] if args.expert else []) + [AgentActor(c) for c in args.checkpoints]
     env = imle_gym.make(ENV_ID)
-    results = []
+    results, interrupted = [], False
     for actor in actors:
-        episodes = [episode_pace(actor, env, SEED0 + i) for i in range(args.episodes)]
-        phases = phase_table(episodes) if isinstance(actor, ExpertActor) else None
-        results.append({"actor": actor.name, **summarize(episodes), "phases": phases,
-                        "per_episode": [{"seed": e["seed"], "length": e["length"],
-                                         "done_at": e["done_at"]} for e in episodes]})
+        episodes = []
+        try:
+            for i in tqdm(range(args.episodes), desc=f"kitchen-pace: {actor.name}",
+                          unit="ep"):
+                episodes.append(episode_pace(actor, env, SEED0 + i))
+        except KeyboardInterrupt:
+            interrupted = True
+        if episodes:
+            phases = phase_table(episodes) if isinstance(actor, ExpertActor) else None
+            results.append({"actor": actor.name, **summarize(episodes), "phases": phases,
+                            "per_episode": [{"seed": e["seed"], "length": e["length"],
+                                             "done_at": e["done_at"]} for e in episodes]})
+        if interrupted:
+            break
     env.close()
+    if not results:
+        raise SystemExit("interrupted before an episode finished: nothing written; run the "
+                         "command again")
     rows = [[r["actor"], " / ".join(f"{p:.0%}" for p in r["p"]),
              fmt(r["median_length_finished"]), fmt(r["median_first_task"]),
              fmt(r["median_between_tasks"]), fmt(r["median_longest_stretch"]),
@@ -174,8 +179,13 @@ def main() -> None:
                 ["phase", "steps an episode", "steps with an arm action at the bound"],
                 [[name, f"{v['steps_per_episode']:.1f}", f"{v['at_bound']:.0%}"]
                  for name, v in r["phases"].items()])
+    done = "/".join(str(r["episodes"]) for r in results)
+    what = (f"interrupted: {done} of {args.episodes}" if interrupted else str(args.episodes))
     write_measured(Path(args.out), "kitchen_pace", table,
-                   f"{args.episodes} test episodes from seed {SEED0} (medians)", results)
+                   f"{what} test episodes from seed {SEED0} (medians)", results)
+    if interrupted:
+        print("interrupted: the table holds the episodes that finished; run the command "
+              "again for all of them")
 
 
 if __name__ == "__main__":

@@ -21,11 +21,8 @@ from pathlib import Path
 import numpy as np
 
 import imle_gym
-from imle_agents.bench.common import markdown_table, write_measured
-from imle_agents.common.checkpoint import read_meta
-from imle_agents.common.registry import checkpoint_agent_class
+from imle_agents.bench.common import load_state_agent, markdown_table, write_measured
 from imle_gym.envs.ur3.env import GOAL_RADIUS, GOALS
-from imle_gym.errors import InvalidInput
 
 ENV_ID = "imle/UR3BlockPush-v0"
 SEED0 = 100_000
@@ -49,12 +46,7 @@ def episode_outcome(agent, env, seed: int) -> dict:
 
 
 def load_ur3_agent(checkpoint: str):
-    agent = checkpoint_agent_class(read_meta(checkpoint)).load(checkpoint,
-                                                                         device="cpu")
-    if agent.env_id != ENV_ID or agent.env_kwargs.get("obs_type", "state") != "state":
-        raise InvalidInput(f"{checkpoint} was trained on {agent.env_id} "
-                           f"{agent.env_kwargs}; this suite reads UR3 state agents")
-    return agent
+    return load_state_agent(checkpoint, ENV_ID, "UR3 state agents")
 
 
 def classify(outcomes: list[dict]) -> dict:
