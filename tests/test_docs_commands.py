@@ -87,6 +87,9 @@ MADE_ELSEWHERE = {
     "results/can_imle/agent.zip": "datasets/robomimic/can_expert_200.hdf5",
     # The grid's Kitchen hour (its agent is not committed: 68 MB).
     "benchmarks/paper/kitchen_full_imle_seed0.zip": "datasets/kitchen/kitchen_dart_200.hdf5",
+    # The grid's UR3 agents (60-70 MB each, not committed either).
+    **{f"benchmarks/paper/ur3_full_{m}_seed0.zip": "datasets/ur3_block_push/ur3_dart_200.hdf5"
+       for m in ("imle", "flow")},
 }
 #: Flags whose values a repeated line may change and still be the same line to test (a
 #: budget too: the same training for longer). A later line that reads what a repeat
