@@ -19,6 +19,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 import imle_gym
 from imle_agents.bench.common import load_state_agent, markdown_table, write_measured
@@ -70,14 +71,25 @@ def main() -> None:
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
     env = imle_gym.make(ENV_ID)
-    results = []
+    results, interrupted = [], False
     for path in args.checkpoints:
         agent = load_ur3_agent(path)
-        outcomes = [episode_outcome(agent, env, SEED0 + i) for i in range(args.episodes)]
-        results.append({"checkpoint": path, **classify(outcomes),
-                        "per_episode": [{k: np.asarray(v).round(4).tolist()
-                                         for k, v in o.items()} for o in outcomes]})
+        outcomes = []
+        try:
+            for i in tqdm(range(args.episodes), desc=f"ur3-failures: {path}", unit="ep"):
+                outcomes.append(episode_outcome(agent, env, SEED0 + i))
+        except KeyboardInterrupt:
+            interrupted = True
+        if outcomes:
+            results.append({"checkpoint": path, **classify(outcomes),
+                            "per_episode": [{k: np.asarray(v).round(4).tolist()
+                                             for k, v in o.items()} for o in outcomes]})
+        if interrupted:
+            break
     env.close()
+    if not results:
+        raise SystemExit("interrupted before an episode finished: nothing written; run the "
+                         "command again")
     rows = [[r["checkpoint"], f"{r['both']} / {r['one']} / {r['none']}",
              r["none_pushed_short"], r["none_tip_in_goal_row"], r["none_untouched"]]
             for r in results]
@@ -85,8 +97,13 @@ def main() -> None:
                             "0 goals: a block pushed > 5 cm, left short",
                             "0 goals: tip ends in the goal row", "0 goals: no block moved"],
                            rows)
+    done = "/".join(str(r["episodes"]) for r in results)
+    what = f"interrupted: {done} of {args.episodes}" if interrupted else str(args.episodes)
     write_measured(Path(args.out), "ur3_failures", table,
-                   f"{args.episodes} test episodes from seed {SEED0}", results)
+                   f"{what} test episodes from seed {SEED0}", results)
+    if interrupted:
+        print("interrupted: the table holds the episodes that finished; run the command "
+              "again for all of them")
 
 
 if __name__ == "__main__":

@@ -58,3 +58,24 @@ def test_a_push_that_left_its_block_short_with_the_tip_among_the_goals_is_counte
 def test_an_agent_of_another_env_is_refused():
     with pytest.raises(InvalidInput, match="UR3 state agents"):
         load_ur3_agent(str(PUSHT_CKPT))
+
+
+def test_an_interrupted_run_writes_the_episodes_that_finished(tmp_path, monkeypatch, capsys):
+    from imle_agents.bench import ur3_failures
+
+    played = []
+
+    def one_then_ctrl_c(agent, env, seed):
+        if played:
+            raise KeyboardInterrupt
+        played.append(seed)
+        return episode_outcome(agent, env, seed)
+
+    monkeypatch.setattr(ur3_failures, "load_ur3_agent", lambda path: HoldsStill())
+    monkeypatch.setattr(ur3_failures, "episode_outcome", one_then_ctrl_c)
+    monkeypatch.setattr("sys.argv", ["ur3-failures", "a.zip", "b.zip", "--episodes", "5",
+                                     "--out", str(tmp_path)])
+    ur3_failures.main()
+    assert "run the command again" in capsys.readouterr().out
+    table = (tmp_path / "ur3_failures.md").read_text()
+    assert "interrupted: 1 of 5" in table and "b.zip" not in table
