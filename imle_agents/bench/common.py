@@ -60,6 +60,26 @@ def load_state_agent(checkpoint: str, env_id: str, what: str):
     return agent
 
 
+def play_episodes(play, n: int, desc: str) -> tuple[list, bool]:
+    """``play(i)`` for i in 0..n-1 under a progress bar; on Ctrl-C, the episodes that
+    finished and True (interrupted), so that a suite can still write them."""
+    from tqdm import tqdm
+
+    done = []
+    try:
+        for i in tqdm(range(n), desc=desc, unit="ep"):
+            done.append(play(i))
+    except KeyboardInterrupt:
+        return done, True
+    return done, False
+
+
+#: What an interrupted suite says once it has written the episodes that finished.
+INTERRUPTED = ("interrupted: the table holds the episodes that finished; run the command "
+               "again for all of them")
+NOTHING_WRITTEN = "interrupted before an episode finished: nothing written; run the command again"
+
+
 def markdown_table(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]

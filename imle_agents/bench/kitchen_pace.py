@@ -22,10 +22,16 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 import imle_gym
-from imle_agents.bench.common import load_state_agent, markdown_table, write_measured
+from imle_agents.bench.common import (
+    INTERRUPTED,
+    NOTHING_WRITTEN,
+    load_state_agent,
+    markdown_table,
+    play_episodes,
+    write_measured,
+)
 from imle_gym.envs.kitchen.env import ARM_JOINTS
 
 ENV_ID = "imle/Kitchen-v0"
@@ -147,13 +153,8 @@ def main() -> None:
     env = imle_gym.make(ENV_ID)
     results, interrupted = [], False
     for actor in actors:
-        episodes = []
-        try:
-            for i in tqdm(range(args.episodes), desc=f"kitchen-pace: {actor.name}",
-                          unit="ep"):
-                episodes.append(episode_pace(actor, env, SEED0 + i))
-        except KeyboardInterrupt:
-            interrupted = True
+        episodes, interrupted = play_episodes(lambda i, a=actor: episode_pace(a, env, SEED0 + i),
+                                              args.episodes, f"kitchen-pace: {actor.name}")
         if episodes:
             phases = phase_table(episodes) if isinstance(actor, ExpertActor) else None
             results.append({"actor": actor.name, **summarize(episodes), "phases": phases,
@@ -163,8 +164,7 @@ def main() -> None:
             break
     env.close()
     if not results:
-        raise SystemExit("interrupted before an episode finished: nothing written; run the "
-                         "command again")
+        raise SystemExit(NOTHING_WRITTEN)
     rows = [[r["actor"], " / ".join(f"{p:.0%}" for p in r["p"]),
              fmt(r["median_length_finished"]), fmt(r["median_first_task"]),
              fmt(r["median_between_tasks"]), fmt(r["median_longest_stretch"]),
@@ -184,8 +184,7 @@ def main() -> None:
     write_measured(Path(args.out), "kitchen_pace", table,
                    f"{what} test episodes from seed {SEED0} (medians)", results)
     if interrupted:
-        print("interrupted: the table holds the episodes that finished; run the command "
-              "again for all of them")
+        print(INTERRUPTED)
 
 
 if __name__ == "__main__":

@@ -19,10 +19,16 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 import imle_gym
-from imle_agents.bench.common import load_state_agent, markdown_table, write_measured
+from imle_agents.bench.common import (
+    INTERRUPTED,
+    NOTHING_WRITTEN,
+    load_state_agent,
+    markdown_table,
+    play_episodes,
+    write_measured,
+)
 from imle_gym.envs.ur3.env import GOAL_RADIUS, GOALS
 
 ENV_ID = "imle/UR3BlockPush-v0"
@@ -74,12 +80,8 @@ def main() -> None:
     results, interrupted = [], False
     for path in args.checkpoints:
         agent = load_ur3_agent(path)
-        outcomes = []
-        try:
-            for i in tqdm(range(args.episodes), desc=f"ur3-failures: {path}", unit="ep"):
-                outcomes.append(episode_outcome(agent, env, SEED0 + i))
-        except KeyboardInterrupt:
-            interrupted = True
+        outcomes, interrupted = play_episodes(lambda i, a=agent: episode_outcome(a, env, SEED0 + i),
+                                              args.episodes, f"ur3-failures: {path}")
         if outcomes:
             results.append({"checkpoint": path, **classify(outcomes),
                             "per_episode": [{k: np.asarray(v).round(4).tolist()
@@ -88,8 +90,7 @@ def main() -> None:
             break
     env.close()
     if not results:
-        raise SystemExit("interrupted before an episode finished: nothing written; run the "
-                         "command again")
+        raise SystemExit(NOTHING_WRITTEN)
     rows = [[r["checkpoint"], f"{r['both']} / {r['one']} / {r['none']}",
              r["none_pushed_short"], r["none_tip_in_goal_row"], r["none_untouched"]]
             for r in results]
@@ -102,8 +103,7 @@ def main() -> None:
     write_measured(Path(args.out), "ur3_failures", table,
                    f"{what} test episodes from seed {SEED0}", results)
     if interrupted:
-        print("interrupted: the table holds the episodes that finished; run the command "
-              "again for all of them")
+        print(INTERRUPTED)
 
 
 if __name__ == "__main__":
