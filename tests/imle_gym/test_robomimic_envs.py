@@ -32,17 +32,22 @@ def test_check_env_state(env_id):
 
 def test_check_env_pixels_and_render():
     env = imle_gym.make("imle/Lift-v0", obs_type="pixels_agent_pos", render_mode="rgb_array")
-    check_env(env.unwrapped)
     obs, _ = env.reset(seed=0)
-    image = obs["agentview_image"]
+    image, frame = obs["agentview_image"], env.render()
     assert image.shape == (84, 84, 3) and image.dtype == np.uint8 and image.std() > 5
-    # Upright: the table (bottom rows) is nearer the camera than the far wall (top rows).
+    assert frame.shape == (256, 256, 3) and frame.std() > 5
+    # Upright: the white table fills the bottom rows, the robot's dark base the top ones.
+    assert image[-10:].mean() > image[:10].mean() + 50
     # What robomimic's image policies see: cameras and the robot's own state, never the
     # object's simulator state (a pixel policy that could read it would not need eyes).
-    assert set(obs) == {"agentview_image", "robot0_eye_in_hand_image", "robot0_eef_pos",
-                        "robot0_eef_quat", "robot0_gripper_qpos"}
-    frame = env.render()
-    assert frame.shape == (256, 256, 3) and frame.std() > 5
+    assert set(obs) == {"agentview_image", "robot0_eef_pos", "robot0_eef_quat",
+                        "robot0_eye_in_hand_image", "robot0_gripper_qpos"}
+    # check_env makes a second env and closes it; the first must still draw the same
+    # pictures (robosuite renders into whichever GL context is current).
+    check_env(env.unwrapped)
+    again, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(again["agentview_image"], image)
+    np.testing.assert_array_equal(env.render(), frame)
     model = env.unwrapped._env.sim.model._model
     assert model.vis.quality.shadowsize == 0 and model.vis.quality.offsamples == 0
     env.close()

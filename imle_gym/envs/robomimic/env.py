@@ -111,6 +111,7 @@ class RobomimicEnv(gym.Env):
         self.obs_type, self.render_mode = obs_type, render_mode
         self.camera_size, self.render_size = int(camera_size), int(render_size)
         self._env = self._make_robosuite(robosuite_kwargs, fast_rendering)
+        self._own_gl_context()
         low, high = self._env.action_spec
         self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32),
                                        dtype=np.float32)
@@ -170,7 +171,20 @@ class RobomimicEnv(gym.Env):
         images = {k: np.ascontiguousarray(raw[k][::-1]) for k in self.task.image_keys}
         return {**proprio, **images}
 
+    def _own_gl_context(self) -> None:
+        """Make this env's render context the current one before robosuite renders.
+
+        robosuite makes its EGL context current once, when it creates it, and renders into
+        whatever context is current after that: another env made or closed in the same
+        process (``check_env`` makes and closes one; so does an eval env beside a training
+        env) leaves it drawing into nothing, and the camera images come back black or as
+        noise."""
+        context = self._env.sim._render_context_offscreen
+        if context is not None:
+            context.gl_ctx.make_current()
+
     def expert_state(self) -> RobosuiteView:
+        self._own_gl_context()
         return RobosuiteView(self._env._get_observations(), self._env)
 
     def recording_attrs(self) -> dict[str, str]:
@@ -210,6 +224,7 @@ class RobomimicEnv(gym.Env):
             # A demo's own MJCF (robomimic's per-demo ``model_file``), with its asset paths
             # pointed at this robosuite install, as robomimic's playback does.
             self._env.reset_from_xml_string(self._env.edit_model_xml(model_file))
+        self._own_gl_context()
         raw = self._env.reset()
         self._reset_grippers()
         self._refresh_controllers()
@@ -238,6 +253,7 @@ class RobomimicEnv(gym.Env):
         for robot in self._env.robots:
             for controller in robot.composite_controller.part_controllers.values():
                 controller.update_initial_joints(qpos[controller.qpos_index])
+        self._own_gl_context()
         return self._env._get_observations(force_update=True)
 
     def observation_at(self, state: np.ndarray):
@@ -257,6 +273,7 @@ class RobomimicEnv(gym.Env):
                                f"got {action.shape}")
         if not np.all(np.isfinite(action)):
             raise InvalidInput(f"action holds NaN or inf: {action}")
+        self._own_gl_context()
         raw, _, _, _ = self._env.step(np.clip(action, -1.0, 1.0))
         success = bool(self._env._check_success())
         return self._observation(raw), float(success), success, False, {"is_success": success}
@@ -264,6 +281,7 @@ class RobomimicEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
+        self._own_gl_context()
         frame = self._env.sim.render(camera_name=self.task.render_camera,
                                      width=self.render_size, height=self.render_size)
         return np.ascontiguousarray(frame[::-1])
