@@ -111,7 +111,6 @@ class RobomimicEnv(gym.Env):
         self.obs_type, self.render_mode = obs_type, render_mode
         self.camera_size, self.render_size = int(camera_size), int(render_size)
         self._env = self._make_robosuite(robosuite_kwargs, fast_rendering)
-        self._own_gl_context()
         low, high = self._env.action_spec
         self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32),
                                        dtype=np.float32)
