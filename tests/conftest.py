@@ -36,6 +36,14 @@ def wait_until(condition, timeout: float = 30.0, poll: float = 0.01) -> bool:
     return True
 
 
+@pytest.fixture(scope="session", autouse=True)
+def sb3_logs_in_test_tmp(tmp_path_factory):
+    """Plain-SB3 ``learn()`` calls (tests, docs examples) without a logger of their own
+    make an empty ``SB3-<time>`` folder each in the system's temp dir; SB3 puts them in
+    ``SB3_LOGDIR`` instead, here pytest's temp dir, which pytest prunes itself."""
+    os.environ.setdefault("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
+
+
 @pytest.fixture
 def robot_servers():
     """``start(driver, token, lockstep=True, **kwargs)``: a RobotServer on a free

@@ -90,6 +90,7 @@ MADE_ELSEWHERE = {
     # The grid's UR3 agents (60-70 MB each, not committed either).
     **{f"benchmarks/paper/ur3_full_{m}_seed0.zip": "datasets/ur3_block_push/ur3_dart_200.hdf5"
        for m in ("imle", "flow")},
+    "benchmarks/paper/toolhang_full_imle_seed0.zip": "datasets/robomimic/toolhang_expert_100.hdf5",
 }
 #: Flags whose values a repeated line may change and still be the same line to test (a
 #: budget too: the same training for longer). A later line that reads what a repeat
