@@ -80,6 +80,35 @@ INTERRUPTED = ("interrupted: the table holds the episodes that finished; run the
 NOTHING_WRITTEN = "interrupted before an episode finished: nothing written; run the command again"
 
 
+def play_each(actors: list[tuple[str, object]], play, n: int, suite: str):
+    """``play(actor, i)`` for episodes 0..n-1 of each ``(name, actor)`` in turn, each under
+    its progress bar: ``([(name, actor, outcomes)], interrupted)``. Ctrl-C stops it with
+    the episodes that finished; none finished exits saying nothing was written."""
+    played, interrupted = [], False
+    for name, actor in actors:
+        outcomes, interrupted = play_episodes(lambda i, a=actor: play(a, i), n,
+                                              f"{suite}: {name}")
+        if outcomes:
+            played.append((name, actor, outcomes))
+        if interrupted:
+            break
+    if not played:
+        raise SystemExit(NOTHING_WRITTEN)
+    return played, interrupted
+
+
+def write_episodes_measured(out: Path, name: str, table: str, results: list, episodes: int,
+                            interrupted: bool, seed0: int, detail: str = "") -> None:
+    """:func:`write_measured` for a suite of ``episodes`` test episodes per result (each
+    result's ``"episodes"``: how many finished) from ``seed0``; an interrupted run's
+    footer says how many of them finished, and the suite says how to go on."""
+    done = "/".join(str(r["episodes"]) for r in results)
+    what = f"interrupted: {done} of {episodes}" if interrupted else str(episodes)
+    write_measured(out, name, table, f"{what} test episodes from seed {seed0}{detail}", results)
+    if interrupted:
+        print(INTERRUPTED)
+
+
 def markdown_table(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]

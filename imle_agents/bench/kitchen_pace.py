@@ -25,12 +25,10 @@ import numpy as np
 
 import imle_gym
 from imle_agents.bench.common import (
-    INTERRUPTED,
-    NOTHING_WRITTEN,
     load_state_agent,
     markdown_table,
-    play_episodes,
-    write_measured,
+    play_each,
+    write_episodes_measured,
 )
 from imle_gym.envs.kitchen.env import ARM_JOINTS
 
@@ -151,20 +149,17 @@ def main() -> None:
         raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
     actors = ([ExpertActor()] if args.expert else []) + [AgentActor(c) for c in args.checkpoints]
     env = imle_gym.make(ENV_ID)
-    results, interrupted = [], False
-    for actor in actors:
-        episodes, interrupted = play_episodes(lambda i, a=actor: episode_pace(a, env, SEED0 + i),
-                                              args.episodes, f"kitchen-pace: {actor.name}")
-        if episodes:
-            phases = phase_table(episodes) if isinstance(actor, ExpertActor) else None
-            results.append({"actor": actor.name, **summarize(episodes), "phases": phases,
-                            "per_episode": [{"seed": e["seed"], "length": e["length"],
-                                             "done_at": e["done_at"]} for e in episodes]})
-        if interrupted:
-            break
-    env.close()
-    if not results:
-        raise SystemExit(NOTHING_WRITTEN)
+    try:
+        played, interrupted = play_each(
+            [(actor.name, actor) for actor in actors],
+            lambda actor, i: episode_pace(actor, env, SEED0 + i), args.episodes, "kitchen-pace")
+    finally:
+        env.close()
+    results = [{"actor": name, **summarize(episodes),
+                "phases": phase_table(episodes) if isinstance(actor, ExpertActor) else None,
+                "per_episode": [{"seed": e["seed"], "length": e["length"],
+                                 "done_at": e["done_at"]} for e in episodes]}
+               for name, actor, episodes in played]
     rows = [[r["actor"], " / ".join(f"{p:.0%}" for p in r["p"]),
              fmt(r["median_length_finished"]), fmt(r["median_first_task"]),
              fmt(r["median_between_tasks"]), fmt(r["median_longest_stretch"]),
@@ -179,12 +174,8 @@ def main() -> None:
                 ["phase", "steps an episode", "steps with an arm action at the bound"],
                 [[name, f"{v['steps_per_episode']:.1f}", f"{v['at_bound']:.0%}"]
                  for name, v in r["phases"].items()])
-    done = "/".join(str(r["episodes"]) for r in results)
-    what = (f"interrupted: {done} of {args.episodes}" if interrupted else str(args.episodes))
-    write_measured(Path(args.out), "kitchen_pace", table,
-                   f"{what} test episodes from seed {SEED0} (medians)", results)
-    if interrupted:
-        print(INTERRUPTED)
+    write_episodes_measured(Path(args.out), "kitchen_pace", table, results, args.episodes,
+                            interrupted, SEED0, " (medians)")
 
 
 if __name__ == "__main__":

@@ -25,12 +25,10 @@ from pathlib import Path
 
 import imle_gym
 from imle_agents.bench.common import (
-    INTERRUPTED,
-    NOTHING_WRITTEN,
     load_state_agent,
     markdown_table,
-    play_episodes,
-    write_measured,
+    play_each,
+    write_episodes_measured,
 )
 
 ENV_ID = "imle/ToolHang-v0"
@@ -88,29 +86,21 @@ def main() -> None:
     args = parser.parse_args()
     agents = [(path, load_toolhang_agent(path)) for path in args.checkpoints]  # refuse first
     env = imle_gym.make(ENV_ID)
-    results, interrupted = [], False
-    for path, agent in agents:
-        outcomes, interrupted = play_episodes(
-            lambda i, a=agent: episode_outcome(a, env, SEED0 + i), args.episodes,
-            f"toolhang-stages: {path}")
-        if outcomes:
-            results.append({"checkpoint": path, **classify(outcomes), "per_episode": outcomes})
-        if interrupted:
-            break
-    env.close()
-    if not results:
-        raise SystemExit(NOTHING_WRITTEN)
+    try:
+        played, interrupted = play_each(
+            agents, lambda agent, i: episode_outcome(agent, env, SEED0 + i), args.episodes,
+            "toolhang-stages")
+    finally:
+        env.close()
+    results = [{"checkpoint": path, **classify(outcomes), "per_episode": outcomes}
+               for path, _, outcomes in played]
     rows = [[r["checkpoint"], r["episodes"]] + [r[s] for s in STAGES]
             + [" / ".join(str(r["stopped_before"][s]) for s in STAGES)] for r in results]
     table = markdown_table(["checkpoint", "episodes", "frame lifted > 5 cm", "frame stood",
                             "wrench lifted > 5 cm", "wrench hung",
                             "stopped before: frame lift / stand / wrench lift / hang"], rows)
-    done = "/".join(str(r["episodes"]) for r in results)
-    what = f"interrupted: {done} of {args.episodes}" if interrupted else str(args.episodes)
-    write_measured(Path(args.out), "toolhang_stages", table,
-                   f"{what} test episodes from seed {SEED0}", results)
-    if interrupted:
-        print(INTERRUPTED)
+    write_episodes_measured(Path(args.out), "toolhang_stages", table, results, args.episodes,
+                            interrupted, SEED0)
 
 
 if __name__ == "__main__":

@@ -22,12 +22,10 @@ import numpy as np
 
 import imle_gym
 from imle_agents.bench.common import (
-    INTERRUPTED,
-    NOTHING_WRITTEN,
     load_state_agent,
     markdown_table,
-    play_episodes,
-    write_measured,
+    play_each,
+    write_episodes_measured,
 )
 from imle_gym.envs.ur3.env import GOAL_RADIUS, GOALS
 
@@ -76,21 +74,17 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=30)
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
+    agents = [(path, load_ur3_agent(path)) for path in args.checkpoints]  # refuse first
     env = imle_gym.make(ENV_ID)
-    results, interrupted = [], False
-    for path in args.checkpoints:
-        agent = load_ur3_agent(path)
-        outcomes, interrupted = play_episodes(lambda i, a=agent: episode_outcome(a, env, SEED0 + i),
-                                              args.episodes, f"ur3-failures: {path}")
-        if outcomes:
-            results.append({"checkpoint": path, **classify(outcomes),
-                            "per_episode": [{k: np.asarray(v).round(4).tolist()
-                                             for k, v in o.items()} for o in outcomes]})
-        if interrupted:
-            break
-    env.close()
-    if not results:
-        raise SystemExit(NOTHING_WRITTEN)
+    try:
+        played, interrupted = play_each(
+            agents, lambda agent, i: episode_outcome(agent, env, SEED0 + i), args.episodes,
+            "ur3-failures")
+    finally:
+        env.close()
+    results = [{"checkpoint": path, **classify(outcomes),
+                "per_episode": [{k: np.asarray(v).round(4).tolist() for k, v in o.items()}
+                                for o in outcomes]} for path, _, outcomes in played]
     rows = [[r["checkpoint"], f"{r['both']} / {r['one']} / {r['none']}",
              r["none_pushed_short"], r["none_tip_in_goal_row"], r["none_untouched"]]
             for r in results]
@@ -98,12 +92,8 @@ def main() -> None:
                             "0 goals: a block pushed > 5 cm, left short",
                             "0 goals: tip ends in the goal row", "0 goals: no block moved"],
                            rows)
-    done = "/".join(str(r["episodes"]) for r in results)
-    what = f"interrupted: {done} of {args.episodes}" if interrupted else str(args.episodes)
-    write_measured(Path(args.out), "ur3_failures", table,
-                   f"{what} test episodes from seed {SEED0}", results)
-    if interrupted:
-        print(INTERRUPTED)
+    write_episodes_measured(Path(args.out), "ur3_failures", table, results, args.episodes,
+                            interrupted, SEED0)
 
 
 if __name__ == "__main__":
