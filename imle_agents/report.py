@@ -85,6 +85,15 @@ def plot_pusht_modes(path: Path, agent, seeds=(100000, 100001, 100002, 100003),
     return path
 
 
+def _write_atomic(path: Path, text: str) -> None:
+    """``path`` written under a temporary name and renamed, never left half written."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def write_report(out: Path, agent, results: dict[str, EvalResult], extra: dict) -> dict:
     """metrics.json and summary.md for evaluation results keyed by setting name."""
     import imle_agents
@@ -97,7 +106,7 @@ def write_report(out: Path, agent, results: dict[str, EvalResult], extra: dict) 
                     "python": platform.python_version()},
         "library_version": imle_agents.__version__, **extra,
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
+    _write_atomic(out / "metrics.json", json.dumps(metrics, indent=2, default=str))
     rows = "\n".join(f"| {k} | {r.score:.3f} | {r.success_rate:.0%} | {len(r.scores)} |"
                      for k, r in results.items())
     summary = f"""# {type(agent).__name__} on {agent.env_id}
@@ -112,7 +121,7 @@ Trained {agent.num_steps} gradient steps ({extra.get('train_minutes', 0):.1f} mi
 Files: `metrics.json`, `training_curve.png`, `modes.png` (sampled chunks over the scene),
 `rollouts.mp4` (the first evaluation episodes), `agent.zip` (the checkpoint).
 """
-    (out / "summary.md").write_text(summary)
+    _write_atomic(out / "summary.md", summary)
     return metrics
 
 
@@ -127,15 +136,54 @@ def print_table(results: dict[str, EvalResult]) -> None:
         print(line)
 
 
+def _save_training(out: Path, agent, minutes_done: float) -> None:
+    """``agent.zip`` and ``training.json`` (the minutes trained so far, which
+    ``imle demo --resume`` goes on from)."""
+    agent.save(out / "agent.zip")
+    _write_atomic(out / "training.json", json.dumps(
+        {"train_minutes": minutes_done, "num_steps": agent.num_steps}, indent=2))
+
+
+def _minutes_trained(record: Path, minutes: float) -> float:
+    """The minutes ``record`` (an interrupted run's ``training.json``) says were trained;
+    without one, the agent counts as trained for the whole budget (evaluate only)."""
+    from imle_gym.errors import InvalidInput
+
+    if not record.exists():
+        return minutes
+    try:
+        return float(json.loads(record.read_text())["train_minutes"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise InvalidInput(f"--resume: {record} is not a training record ({err}); delete it "
+                           "to evaluate agent.zip as it is, or --overwrite to train anew") from None
+
+
 def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11.0,
-             episodes: int = 50, seed: int = 0) -> dict:
-    """Train IMLEAgent on Push-T demos for ``minutes``, evaluate, and report to ``out``."""
+             episodes: int = 50, seed: int = 0, resume: bool = False,
+             overwrite: bool = False) -> dict:
+    """Train IMLEAgent on Push-T demos for ``minutes``, evaluate, and report to ``out``.
+
+    ``out/agent.zip`` of an earlier run is refused unless ``overwrite`` (train again) or
+    ``resume``: go on from it to ``minutes`` of training in all (what ``training.json``
+    says it has), then evaluate and report. Ctrl-C or ``kill`` while training saves the
+    agent where it stopped and raises :class:`KeyboardInterrupt` for the caller to say
+    how to go on.
+    """
     import imle_gym
     from imle_agents import IMLEAgent
     from imle_agents.common.presets import cpu_preset
+    from imle_agents.train_cli import terminate_as_interrupt
     from imle_gym import demos as demo_store
+    from imle_gym.errors import InvalidInput, refuse_to_overwrite
 
     out = Path(out)
+    checkpoint = out / "agent.zip"
+    if resume and not checkpoint.exists():
+        raise InvalidInput(f"--resume: {checkpoint} is not there; run without --resume to "
+                           "train from the start")
+    if not resume:
+        refuse_to_overwrite(checkpoint, overwrite, ", or --resume to go on from it")
+        (out / "training.json").unlink(missing_ok=True)  # the old run's, being replaced
     out.mkdir(parents=True, exist_ok=True)
     if demos_path is None or not Path(demos_path).exists():
         from imle_gym.experts.collect import collect
@@ -146,17 +194,34 @@ def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11
             demo_store.save(demos_path, collect("imle/PushT-v0", 200, seed=0),
                             env_id="imle/PushT-v0", env_kwargs={"obs_type": "state"})
     demos = demo_store.load(demos_path)
-    env = imle_gym.make(demos.env_id, **demos.env_kwargs)
-    agent = IMLEAgent("MlpPolicy", env, seed=seed, **cpu_preset(IMLEAgent))
+    if resume:
+        agent = IMLEAgent.load(checkpoint)
+        if agent.env_id != demos.env_id:
+            raise InvalidInput(f"--resume: {checkpoint} was trained in {agent.env_id}, the "
+                               f"demos are of {demos.env_id}: pass its own --demos, or "
+                               "--overwrite to train anew")
+        done = _minutes_trained(out / "training.json", minutes)
+    else:
+        env = imle_gym.make(demos.env_id, **demos.env_kwargs)
+        agent, done = IMLEAgent("MlpPolicy", env, seed=seed, **cpu_preset(IMLEAgent)), 0.0
     cfg = agent.config
     precision = "bf16 candidates" if cfg.candidate_autocast else "float32"
-    print(f"training IMLEAgent ({agent.n_parameters / 1e6:.1f} M parameters, {precision}, "
-          f"m = {cfg.n_samples} candidates) for "
-          f"{minutes:g} min on {len(demos)} demos ({demos.num_steps} steps)")
-    start = time.perf_counter()
-    agent.learn(demos, max_minutes=minutes, progress_bar=True, log_interval=100)
-    train_minutes = (time.perf_counter() - start) / 60
-    agent.save(out / "agent.zip")
+    left = minutes - done
+    if left > 1e-3:
+        print(f"training IMLEAgent ({agent.n_parameters / 1e6:.1f} M parameters, {precision}, "
+              f"m = {cfg.n_samples} candidates) for {left:.3g} min"
+              + (f" (of {minutes:g}; {done:.3g} done, step {agent.num_steps})" if done else "")
+              + f" on {len(demos)} demos ({demos.num_steps} steps)")
+        start = time.perf_counter()
+        try:
+            with terminate_as_interrupt():
+                agent.learn(demos, max_minutes=left, progress_bar=True, log_interval=100)
+        finally:  # finished or interrupted, what was trained is kept
+            done += (time.perf_counter() - start) / 60
+            if agent.num_steps:
+                _save_training(out, agent, done)
+    else:
+        print(f"{checkpoint}: trained {done:.3g} of {minutes:g} min already; evaluating")
     results = {"plain": evaluate(agent, n_episodes=episodes, record_episodes=4)}
     agent.config.consistency = True
     results["consistency"] = evaluate(agent, n_episodes=episodes)
@@ -164,7 +229,7 @@ def main_job(out: str | Path, demos_path: str | Path | None, minutes: float = 11
     write_video(out / "rollouts.mp4", results["plain"].frames)
     plot_training(out / "training_curve.png", agent.logs, agent.loss_name)
     plot_pusht_modes(out / "modes.png", agent)
-    metrics = write_report(out, agent, results, {"train_minutes": train_minutes,
+    metrics = write_report(out, agent, results, {"train_minutes": done,
                                                  "demos": str(demos_path)})
     print_table(results)
     print(f"\nreport written to {out}/ (summary.md, metrics.json, rollouts.mp4, modes.png, "

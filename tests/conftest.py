@@ -71,6 +71,17 @@ def pusht_demos():
     return demos.load(SHIPPED_PUSHT)
 
 
+@pytest.fixture(scope="session")
+def five_demos(tmp_path_factory):
+    """Five of the shipped Push-T demos in a file of their own, for quick CLI trainings."""
+    from imle_gym import demos
+
+    path = tmp_path_factory.mktemp("demos") / "five.hdf5"
+    ds = demos.load(SHIPPED_PUSHT).subset(5, seed=0)
+    demos.save(path, list(ds.episodes), ds.env_id, ds.env_kwargs)
+    return path
+
+
 # -- helpers shared by test modules ----------------------------------------------------
 def toy_modes(n=20, minority=4, seed=0):
     """1-D conditional toy: a = 1 + 0.3 o (80% of demos) or a = -1 + 0.3 o (20%)."""

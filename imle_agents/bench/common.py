@@ -83,7 +83,8 @@ NOTHING_WRITTEN = "interrupted before an episode finished: nothing written; run 
 def play_each(actors: list[tuple[str, object]], play, n: int, suite: str):
     """``play(actor, i)`` for episodes 0..n-1 of each ``(name, actor)`` in turn, each under
     its progress bar: ``([(name, actor, outcomes)], interrupted)``. Ctrl-C stops it with
-    the episodes that finished; none finished exits saying nothing was written."""
+    the episodes that finished; none finished exits (status 130, as for Ctrl-C) saying
+    nothing was written."""
     played, interrupted = [], False
     for name, actor in actors:
         outcomes, interrupted = play_episodes(lambda i, a=actor: play(a, i), n,
@@ -93,7 +94,8 @@ def play_each(actors: list[tuple[str, object]], play, n: int, suite: str):
         if interrupted:
             break
     if not played:
-        raise SystemExit(NOTHING_WRITTEN)
+        print(NOTHING_WRITTEN, file=sys.stderr)
+        raise SystemExit(130)
     return played, interrupted
 
 
@@ -101,12 +103,14 @@ def write_episodes_measured(out: Path, name: str, table: str, results: list, epi
                             interrupted: bool, seed0: int, detail: str = "") -> None:
     """:func:`write_measured` for a suite of ``episodes`` test episodes per result (each
     result's ``"episodes"``: how many finished) from ``seed0``; an interrupted run's
-    footer says how many of them finished, and the suite says how to go on."""
+    footer says how many of them finished, and the suite says how to go on and exits
+    with status 130 (a shell's Ctrl-C), so a script running it sees it did not finish."""
     done = "/".join(str(r["episodes"]) for r in results)
     what = f"interrupted: {done} of {episodes}" if interrupted else str(episodes)
     write_measured(out, name, table, f"{what} test episodes from seed {seed0}{detail}", results)
     if interrupted:
-        print(INTERRUPTED)
+        print(INTERRUPTED, file=sys.stderr)
+        raise SystemExit(130)
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:

@@ -106,16 +106,6 @@ def test_export_command_writes_onnx_and_torchscript(tmp_path, capsys):
 TINY = ["--config", "down_dims=[16,32]", "--config", "n_groups=4", "--config", "n_samples=4"]
 
 
-@pytest.fixture(scope="module")
-def five_demos(tmp_path_factory):
-    from imle_gym import demos
-
-    path = tmp_path_factory.mktemp("demos") / "five.hdf5"
-    ds = demos.load(SHIPPED_PUSHT).subset(5, seed=0)
-    demos.save(path, list(ds.episodes), ds.env_id, ds.env_kwargs)
-    return path
-
-
 def test_an_interrupted_train_keeps_its_steps_and_resumes_to_the_same_total(
         tmp_path, capsys, monkeypatch, five_demos):
     from imle_agents import train_cli

@@ -75,7 +75,26 @@ def test_an_interrupted_run_writes_the_episodes_that_finished(tmp_path, monkeypa
     monkeypatch.setattr(ur3_failures, "episode_outcome", one_then_ctrl_c)
     monkeypatch.setattr("sys.argv", ["ur3-failures", "a.zip", "b.zip", "--episodes", "5",
                                      "--out", str(tmp_path)])
-    ur3_failures.main()
-    assert "run the command again" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as stop:
+        ur3_failures.main()
+    assert stop.value.code == 130  # a script sees that it did not finish
+    assert "run the command again" in capsys.readouterr().err
     table = (tmp_path / "ur3_failures.md").read_text()
     assert "interrupted: 1 of 5" in table and "b.zip" not in table
+
+
+def test_a_run_interrupted_before_any_episode_writes_nothing(tmp_path, monkeypatch, capsys):
+    from imle_agents.bench import ur3_failures
+
+    def ctrl_c(agent, env, seed):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ur3_failures, "load_ur3_agent", lambda path: HoldsStill())
+    monkeypatch.setattr(ur3_failures, "episode_outcome", ctrl_c)
+    monkeypatch.setattr("sys.argv", ["ur3-failures", "a.zip", "--episodes", "5",
+                                     "--out", str(tmp_path)])
+    with pytest.raises(SystemExit) as stop:
+        ur3_failures.main()
+    assert stop.value.code == 130
+    assert "nothing written" in capsys.readouterr().err
+    assert not (tmp_path / "ur3_failures.md").exists()
