@@ -15,6 +15,7 @@ import imageio
 import numpy as np
 
 from imle_agents.evaluation import EvalResult, evaluate
+from imle_gym.files import write_text_atomically
 
 
 def write_video(path: Path, clips: list[list[np.ndarray]], fps: int = 10) -> Path:
@@ -85,15 +86,6 @@ def plot_pusht_modes(path: Path, agent, seeds=(100000, 100001, 100002, 100003),
     return path
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """``path`` written under a temporary name and renamed, never left half written."""
-    import os
-
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_report(out: Path, agent, results: dict[str, EvalResult], extra: dict) -> dict:
     """metrics.json and summary.md for evaluation results keyed by setting name."""
     import imle_agents
@@ -106,7 +98,7 @@ def write_report(out: Path, agent, results: dict[str, EvalResult], extra: dict) 
                     "python": platform.python_version()},
         "library_version": imle_agents.__version__, **extra,
     }
-    _write_atomic(out / "metrics.json", json.dumps(metrics, indent=2, default=str))
+    write_text_atomically(out / "metrics.json", json.dumps(metrics, indent=2, default=str))
     rows = "\n".join(f"| {k} | {r.score:.3f} | {r.success_rate:.0%} | {len(r.scores)} |"
                      for k, r in results.items())
     summary = f"""# {type(agent).__name__} on {agent.env_id}
@@ -121,7 +113,7 @@ Trained {agent.num_steps} gradient steps ({extra.get('train_minutes', 0):.1f} mi
 Files: `metrics.json`, `training_curve.png`, `modes.png` (sampled chunks over the scene),
 `rollouts.mp4` (the first evaluation episodes), `agent.zip` (the checkpoint).
 """
-    _write_atomic(out / "summary.md", summary)
+    write_text_atomically(out / "summary.md", summary)
     return metrics
 
 
@@ -140,7 +132,7 @@ def _save_training(out: Path, agent, minutes_done: float) -> None:
     """``agent.zip`` and ``training.json`` (the minutes trained so far, which
     ``imle demo --resume`` goes on from)."""
     agent.save(out / "agent.zip")
-    _write_atomic(out / "training.json", json.dumps(
+    write_text_atomically(out / "training.json", json.dumps(
         {"train_minutes": minutes_done, "num_steps": agent.num_steps}, indent=2))
 
 

@@ -122,13 +122,11 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
 def write_results(out: Path, name: str, table: str, data: dict) -> None:
     """``out/name.md`` (the table) and ``out/name.json`` (the data), each written to a
     temporary name and renamed, so an interrupted suite never leaves half a file."""
-    import os
+    from imle_gym.files import write_text_atomically
 
     out.mkdir(parents=True, exist_ok=True)
-    for suffix, text in ((".md", table + "\n"), (".json", json.dumps(data, indent=2, default=str))):
-        tmp = out / f".{name}{suffix}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, out / f"{name}{suffix}")
+    write_text_atomically(out / f"{name}.md", table + "\n")
+    write_text_atomically(out / f"{name}.json", json.dumps(data, indent=2, default=str))
     print(table)
     print(f"\nwritten: {out / (name + '.md')}, {out / (name + '.json')}")
 

@@ -14,13 +14,13 @@ runs keep Push-T's success (coverage above 95%) too.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from imle_agents.bench.common import markdown_table
 from imle_gym.demos.shipped import SHIPPED
+from imle_gym.files import write_text_atomically, written_atomically
 
 PAPER = json.loads((Path(__file__).with_name("paper_table2.json")).read_text())
 TASK_LABELS = {"pusht": "Push-T", "ur3": "UR3 Block Push", "kitchen": "Kitchen",
@@ -201,9 +201,8 @@ def plot(path: Path, runs: list[dict]) -> None:
     for ax in list(axes.flat)[len(tasks):]:
         ax.axis("off")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=120, format="png")
-    os.replace(tmp, path)
+    with written_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
 
 
@@ -216,9 +215,7 @@ def summarise(folder: Path, skipped: list[str] | None = None) -> str:
     if pairs:
         text += "\n\nTemporal consistency, paired on each trained IMLE agent:\n\n" + pairs
     out = folder.parent / f"{folder.name}.md"
-    tmp = out.with_name(f".{out.name}.tmp")  # renamed into place: never half a table
-    tmp.write_text(text + "\n")
-    os.replace(tmp, out)
+    write_text_atomically(out, text + "\n")
     plot(folder.parent / f"{folder.name}.png", runs)
     print(text)
     print(f"\nwritten: {out}, {out.with_suffix('.png')}")

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
@@ -47,6 +46,7 @@ from imle_agents.finetune.latent import tracked_metric
 from imle_gym import demos as demo_store
 from imle_gym.demos.shipped import shipped_demos
 from imle_gym.demos.store import read_meta
+from imle_gym.files import write_text_atomically
 
 QUICK = {"minutes": [10.0, 20.0], "seeds": [0]}
 FULL = {"minutes": [5.0, 10.0, 20.0, 40.0, 80.0], "seeds": [0, 1]}
@@ -98,9 +98,8 @@ def run_once(name: str, kind: str, config: dict, demos, minutes: float, seed: in
 
 
 def write_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    """``path`` holding ``data``, renamed into place whole (imle_gym/files.py)."""
+    write_text_atomically(path, json.dumps(data, indent=2, default=str))
 
 
 def counts_events(demo_file: Path) -> bool:

@@ -31,6 +31,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from imle_gym.errors import InvalidInput
+from imle_gym.files import written_atomically
 
 FORMAT_VERSION = 2
 
@@ -41,13 +42,13 @@ def save_checkpoint(path: str | os.PathLike, meta: dict[str, Any],
     if path.suffix != ".zip":
         path = path.with_name(path.name + ".zip")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     # Trained float weights deflate by 8% at most (a Square agent: to 0.925 and 0.917 of
     # their size), and deflating the default-size agent (61M parameters, 0.9 GB with its
     # optimizer) took 37 s a save against 3.3 s stored (AMD EPYC): the arrays are stored
     # as they are, the JSON is deflated.
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+    with written_atomically(path) as tmp, \
+            zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
         zf.writestr("meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2),
                     compress_type=zipfile.ZIP_DEFLATED)
         zf.writestr("weights.safetensors", st_save(contiguous))
@@ -55,7 +56,6 @@ def save_checkpoint(path: str | os.PathLike, meta: dict[str, Any],
             buffer = io.BytesIO()
             torch.save(optimizer_state, buffer)
             zf.writestr("optimizer.pt", buffer.getvalue())
-    os.replace(tmp, path)
     return path
 
 

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from imle_gym.errors import InvalidInput
+from imle_gym.files import written_atomically
 
 FORMATS = ("onnx", "torchscript")
 
@@ -88,17 +89,15 @@ def export_policy(agent, path: str | os.PathLike, format: str = "onnx",
     module = ExportedPolicy(policy, candidates).eval()
     inputs = example_inputs(agent, candidates)
     names = list(inputs)
-    tmp = path.with_name(path.name + ".tmp")
     # The tracer warns about the shape checks it freezes (a batch-size broadcast, the UNet's
     # horizon check); they hold for every input of the documented shapes.
-    with torch.no_grad(), warnings.catch_warnings():
+    with torch.no_grad(), warnings.catch_warnings(), written_atomically(path) as tmp:
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         if format == "torchscript":
             traced = torch.jit.trace(module, tuple(inputs.values()), check_trace=False)
             traced.save(str(tmp))
         else:
             _onnx(module, inputs, names, tmp, candidates)
-    os.replace(tmp, path)
     return path
 
 

@@ -9,7 +9,6 @@ evaluations would report the luckiest of them."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
 from imle_agents.finetune.latent import POINT_KEYS, metric_of
+from imle_gym.files import write_text_atomically, written_atomically
 
 TEST_SEED, VALID_SEED = 100000, 200000
 
@@ -98,21 +98,18 @@ class EvalEveryEnvSteps(BaseCallback):
         self.bar.close()
 
     def write(self) -> None:
-        tmp = self.out / "curve.json.tmp"  # renamed into place: a cut run keeps a whole file
-        tmp.write_text(json.dumps(self.log, indent=2))
-        os.replace(tmp, self.out / "curve.json")
+        write_text_atomically(self.out / "curve.json", json.dumps(self.log, indent=2))
         plot_curve(self.out / "curve.png", self.log, self.method)
 
 
 def save_training_state(model, out: Path) -> None:
     """The SB3 model (and its replay buffer) in ``out``, where ``--resume`` reads them;
     written at every evaluation, so a run that is cut goes on from its last one."""
-    tmp = out / "last_model.tmp.zip"
-    model.save(tmp)
-    if hasattr(model, "replay_buffer"):
-        model.save_replay_buffer(out / "replay_buffer.tmp.pkl")
-        os.replace(out / "replay_buffer.tmp.pkl", out / "replay_buffer.pkl")
-    os.replace(tmp, out / "last_model.zip")
+    with written_atomically(out / "last_model.zip") as model_tmp:
+        model.save(model_tmp)
+        if hasattr(model, "replay_buffer"):
+            with written_atomically(out / "replay_buffer.pkl") as buffer_tmp:
+                model.save_replay_buffer(buffer_tmp)
 
 
 def plot_curve(path: Path, log: dict, method: str) -> Path:

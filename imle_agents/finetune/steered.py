@@ -24,6 +24,7 @@ from imle_agents.finetune import methods
 from imle_agents.finetune.latent import ChunkRunner, frozen_policy
 from imle_agents.finetune.residual import BaseActor
 from imle_gym.errors import InvalidInput
+from imle_gym.files import written_atomically
 
 
 def sb3_algorithms() -> dict[str, type]:
@@ -140,17 +141,16 @@ class SteeredAgent:
             base = self.agent.save(Path(tmp) / "base.zip", include_optimizer=False)
             rl = io.BytesIO()
             self.model.save(rl)
-            partial = path.with_name(path.name + ".tmp")
             # base.zip and SB3's rl.zip are stored as they are (checkpoint.py: floats do
             # not deflate); the JSON is deflated.
-            with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_STORED) as zf:
+            with written_atomically(path) as partial, \
+                    zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_STORED) as zf:
                 zf.writestr("meta.json", json.dumps(meta, indent=2),
                             compress_type=zipfile.ZIP_DEFLATED)
                 zf.write(base, "base.zip")
                 zf.writestr("rl.zip", rl.getvalue())
                 if self.codebook is not None:
                     zf.writestr("codebook.npy", _npy(self.codebook))
-            os.replace(partial, path)
         return path
 
     @classmethod

@@ -120,6 +120,24 @@ def test_save_load_gives_identical_predictions(pusht_agent, tmp_path):
     assert loaded.num_steps == pusht_agent.num_steps and loaded.config == pusht_agent.config
 
 
+def test_a_save_cut_short_keeps_the_last_checkpoint_whole(pusht_agent, tmp_path, monkeypatch):
+    """Ctrl-C while a save writes (the weights) leaves the earlier agent.zip loadable
+    as it was and no temporary file beside it."""
+    from imle_agents.common import checkpoint
+
+    path = pusht_agent.save(tmp_path / "agent.zip")
+    before = path.read_bytes()
+
+    def ctrl_c(tensors):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint, "st_save", ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        pusht_agent.save(path)
+    assert path.read_bytes() == before and IMLEAgent.load(path).num_steps == pusht_agent.num_steps
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["agent.zip"]
+
+
 def test_checkpoint_errors_are_clear(pusht_agent, tmp_path):
     import json
     import zipfile
