@@ -64,6 +64,33 @@ def robot_servers():
         server.stop()
 
 
+class FakeClock:
+    """A ``time.perf_counter`` that moves on ``tick`` seconds at every read, and by
+    ``sleep(seconds)`` at once: a time budget then ends after the same steps on an idle
+    machine and on one shared with a training run."""
+
+    def __init__(self, tick: float) -> None:
+        self.now, self.tick = 0.0, tick
+
+    def __call__(self) -> float:
+        self.now += self.tick
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+
+
+@pytest.fixture
+def fake_clock(monkeypatch):
+    """``time.perf_counter`` replaced by a :class:`FakeClock` (tick 0.01 s; set ``tick``
+    in the test) for the test's length, so budgets in minutes do not depend on the CPU."""
+    import time
+
+    clock = FakeClock(tick=0.01)
+    monkeypatch.setattr(time, "perf_counter", clock)
+    return clock
+
+
 @pytest.fixture(scope="session")
 def pusht_demos():
     from imle_gym import demos

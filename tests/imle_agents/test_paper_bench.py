@@ -18,7 +18,9 @@ def bench(monkeypatch, *argv):
 
 
 @pytest.mark.slow
-def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, monkeypatch):
+def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, monkeypatch,
+                                                                    fake_clock):
+    fake_clock.tick = 0.05  # 0.2 minutes: about 120 steps, however busy the CPU is
     out = tmp_path / "out"
     args = ["--tasks", "pusht", "--regimes", "20", "--methods", "imle", "--minutes", "0.2",
             "--episodes", "4", "--evals", "2", "--out", str(out)]
@@ -144,7 +146,7 @@ def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
     assert (tmp_path / "paper.png").exists()
 
 
-def test_evaluations_are_left_out_of_a_time_budget(pusht_demos):
+def test_evaluations_are_left_out_of_a_time_budget(pusht_demos, fake_clock):
     import imle_gym
     from imle_agents import FlowMatchingAgent
 
@@ -152,7 +154,7 @@ def test_evaluations_are_left_out_of_a_time_budget(pusht_demos):
                               down_dims=(16, 32), valid_fraction=0.0)
 
     def slow_evaluation(agent):
-        time.sleep(0.5)
+        fake_clock.sleep(0.5)
         return {"steps": agent.num_steps}
 
     callback = TimedEvalCallback(slow_evaluation, every_minutes=0.01)
