@@ -1,5 +1,6 @@
 """Table II of the paper from the runs of ``imle bench paper``, each cell beside the
-paper's figure; the consistency comparison; success against training time.
+paper's figure; the consistency comparison; the runs behind the cells; success against
+training time.
 
 The paper's figures are in ``paper_table2.json`` beside this module (its source and
 metric are named in the file). A cell is "max / last-3": per run, the best value over
@@ -166,6 +167,33 @@ def _paper_gain(regime: str, task: str) -> str:
     return "-" if on is None or off is None else f"{on[1] - off[1]:+.2f}"
 
 
+def runs_table(runs: list[dict]) -> str:
+    """Every run behind the cells, a line per policy: its budget, the gradient steps it
+    made in it, the value at each evaluation, and the CPU and day it ran on (minutes on
+    one CPU are not minutes on another, so this is how cells of one column compare)."""
+    order = {t: i for i, t in enumerate(PAPER["tasks"])}
+    rows = []
+    for r in sorted(runs, key=lambda r: (order.get(r["task"], len(order)), r["regime"] != "full",
+                                         list(ROW_LABELS).index(r["method"])
+                                         if r["method"] in ROW_LABELS else len(ROW_LABELS),
+                                         r["seed"])):
+        if not r["evaluations"]:
+            continue
+        steps = r.get("gradient_steps")
+        for row in r["evaluations"][0]["rows"]:
+            curve = ", ".join(f"{e['rows'][row][metric(r['task'])]:.2f}"
+                              for e in r["evaluations"])
+            rows.append([TASK_LABELS.get(r["task"], r["task"]), REGIME_LABELS[r["regime"]],
+                         ROW_LABELS.get(row, row), r["seed"], _budget(r["budget"]),
+                         "-" if steps is None else f"{steps:,}", curve,
+                         r["machine"].get("cpu_id", r["machine"]["cpu"]),
+                         r["machine"].get("date", "-")])
+    if not rows:
+        return ""
+    return markdown_table(["task", "demos", "policy", "seed", "budget", "gradient steps",
+                           "at each evaluation", "CPU", "date"], rows)
+
+
 def plot(path: Path, runs: list[dict]) -> None:
     """Success against training minutes per task: a line per policy and regime, mean
     over seeds."""
@@ -207,13 +235,18 @@ def plot(path: Path, runs: list[dict]) -> None:
 
 
 def summarise(folder: Path, skipped: list[str] | None = None) -> str:
-    """Write ``<folder>.md`` (Table II and the consistency comparison) and ``<folder>.png``
+    """Write ``<folder>.md`` (Table II, the consistency comparison and the runs) and
+    ``<folder>.png``
     beside the folder of runs; returns the markdown."""
     runs = load_runs(folder)
     text = table(runs, skipped or [])
     pairs = consistency_table(runs)
     if pairs:
         text += "\n\nTemporal consistency, paired on each trained IMLE agent:\n\n" + pairs
+    listed = runs_table(runs)
+    if listed:
+        text += ("\n\nThe runs (a row per policy; IMLE's two rows are one agent evaluated "
+                 "both ways):\n\n" + listed)
     out = folder.parent / f"{folder.name}.md"
     write_text_atomically(out, text + "\n")
     plot(folder.parent / f"{folder.name}.png", runs)

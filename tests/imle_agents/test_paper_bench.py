@@ -143,6 +143,13 @@ def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
     assert "Can: ours 200 demos of datasets/can.hdf5, the paper's" in text
     assert "UR3 Block Push: ours 200 scripted-expert demos recorded with 1 cm" in text
     assert "| Can | 20 demos | 0.50/0.45 | 0.30/0.30 | +0.15 | +0.01 | 2 |" in text
+    # Every run is listed with its curve and CPU, tasks in the table's order, all demos first.
+    listed = text.split("The runs")[1]
+    assert ("| Can | 20 demos | IMLE Policy (w/out consistency) | 1 | 4 min | - | "
+            "0.30, 0.30, 0.30, 0.30 | test cpu | - |") in listed
+    assert "| Push-T | 100% dataset | Flow Matching (1 step) | 0 | 4 min | - | 0.30, 0.60" in listed
+    assert listed.index("Push-T") < listed.index("| Can | 100% dataset") < listed.index(
+        "| Can | 20 demos")
     assert (tmp_path / "paper.png").exists()
 
 
