@@ -103,7 +103,7 @@ SKIPPED = {
     "pip install": "installs: CI's venvs have every extra the tests need",
     "export ": "shell state for the robot commands below, which are skipped",
     "imle serve": "a server left running in the background (tests/imle_gym/"
-                  "test_real_robot.py serves and records through it)",
+                  "test_real_robot*.py serve and record through it)",
     "imle record": "mouse teleop needs a person at a window (the expert teleop is tested)",
     "python -c": "connects to the server above",
     "imle train ... --nproc": "a placeholder line (`...`); torchrun: test_distributed.py",
