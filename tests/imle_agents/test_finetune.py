@@ -1,17 +1,13 @@
-"""RL fine-tuning through Stable-Baselines3: the wrappers, SteeredAgent, imle finetune."""
+"""RL fine-tuning through Stable-Baselines3: the wrappers, their rewards, the registered
+methods, SteeredAgent, the presets, bad input."""
 
 import dataclasses
-from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium import spaces
 
 import imle_gym
 from imle_agents import IMLEAgent
-from imle_agents.bench.toy import ToyModesEnv, mean_reward
-from imle_agents.bench.toy import toy_agent as make_toy_agent
 from imle_agents.finetune import (
     ChunkResidualEnv,
     CodebookSteeringEnv,
@@ -21,115 +17,11 @@ from imle_agents.finetune import (
     SteeredAgent,
 )
 from imle_gym.errors import InvalidInput
-
-CKPT = Path(__file__).resolve().parent.parent / "data/pusht_imle_format1.zip"
-
-
-class ToyModesEpisodes(ToyModesEnv):
-    """Three steps per episode with the same x, each paid as in :class:`ToyModesEnv`."""
-
-    def reset(self, *, seed=None, options=None):
-        self.t = 0
-        return super().reset(seed=seed)
-
-    def step(self, action):
-        self.t += 1
-        obs, reward, _, _, info = super().step(action)
-        return obs, reward, self.t == 3, False, info
-
-
-class EndsAtThirdStep(gym.Env):
-    """Push-T's spaces; terminates at the third step, reward 1 per step."""
-
-    def __init__(self):
-        env = imle_gym.make("imle/PushT-v0")
-        self.observation_space, self.action_space = env.observation_space, env.action_space
-        self.t = 0
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.t = 0
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        self.t += 1
-        return self.observation_space.sample(), 1.0, self.t == 3, False, {}
-
-
-@pytest.fixture(scope="module")
-def toy_agent():
-    return make_toy_agent()
-
-
-@pytest.mark.slow
-def test_sac_over_the_latent_finds_the_rare_mode_that_bc_visits_one_time_in_five(toy_agent):
-    from stable_baselines3 import SAC
-
-    bc = mean_reward(lambda obs: toy_agent.predict(obs)[0])
-    assert bc < 0.2  # BC keeps the rare mode (test_agent.py) but samples it rarely: 2.5%
-    # That mode lies in the latent's tail (near z = -1.5 to -2), so the bound is wider
-    # than DSRL's 1.5 here.
-    env = LatentSteeringEnv(ToyModesEnv(), toy_agent, latent_bound=2.5)
-    model = SAC("MlpPolicy", env, seed=0, learning_starts=100, learning_rate=1e-3,
-                device="cpu")
-    model.learn(3000)
-    steered = SteeredAgent(toy_agent, model, latent_bound=2.5)
-    assert mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0]) >= 0.9
-
-
-@pytest.mark.slow
-def test_dqn_over_a_codebook_of_prior_latents_finds_the_rare_mode(toy_agent):
-    from stable_baselines3 import DQN
-
-    from imle_agents.finetune.train import DQN_OPTIONS
-
-    env = CodebookSteeringEnv(ToyModesEnv(), toy_agent, n_latents=64)
-    assert env.action_space == spaces.Discrete(64)
-    options = {**DQN_OPTIONS, "batch_size": 64, "learning_rate": 1e-3}
-    model = DQN("MlpPolicy", env, seed=0, device="cpu", **options).learn(3000)
-    steered = SteeredAgent(toy_agent, model, "codebook", codebook=env.codebook)
-    reached = mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0])
-    # The most a choice among these 64 latents can earn: the best index for each x.
-    hits = np.zeros((200, 64), bool)
-    for i in range(200):
-        for k in range(64):
-            env.reset(seed=i)
-            hits[i, k] = env.step(k)[1] > 0
-    best = hits.any(axis=1).mean()
-    assert best > 0.8 and reached >= best - 0.05
-
-
-@pytest.mark.slow
-def test_dqn_picking_one_latent_per_episode_finds_the_rare_mode(toy_agent):
-    from stable_baselines3 import DQN
-
-    from imle_agents.finetune.train import DQN_OPTIONS
-
-    env = EpisodeCodebookEnv(ToyModesEpisodes(), toy_agent, n_latents=64)
-    obs, _ = env.reset(seed=0)
-    _, reward, terminated, truncated, info = env.step(0)
-    assert terminated and not truncated and info["env_steps"] == 3
-    assert reward == sum(info["step_rewards"]) and len(info["step_rewards"]) == 3
-    options = {**DQN_OPTIONS, "batch_size": 64, "learning_rate": 1e-3}
-    model = DQN("MlpPolicy", env, seed=0, device="cpu", **options).learn(3000)  # episodes
-    steered = SteeredAgent(toy_agent, model, "episode", codebook=env.codebook)
-    calls = []
-    predict = model.predict
-    model.predict = lambda *a, **k: calls.append(1) or predict(*a, **k)
-    toy, total = ToyModesEpisodes(), 0.0
-    for i in range(100):
-        obs, _ = toy.reset(seed=i)
-        for t in range(3):
-            action, _ = steered.predict(obs, episode_start=[t == 0], deterministic=True)
-            obs, reward, *_ = toy.step(action)
-            total += reward
-    assert len(calls) == 100  # one choice per episode, held for its three steps
-    hits = np.zeros((100, 64), bool)  # the most a per-episode choice can earn
-    for i in range(100):
-        for k in range(64):
-            env.reset(seed=i)
-            hits[i, k] = env.step(k)[1] == 3
-    assert hits.any(axis=1).mean() > 0.8 and total / 300 >= hits.any(axis=1).mean() - 0.05
+from tests.imle_agents.finetune_envs import (
+    CKPT,
+    EndsAtThirdStep,
+    PaysEachGoalOnce,
+)
 
 
 def test_an_episode_step_plays_the_codebook_latent_to_the_end_of_the_episode():
@@ -184,17 +76,6 @@ def test_the_chunk_rewards_pay_the_sum_the_gain_in_the_best_or_the_change():
     assert paid["sum"] == pytest.approx([1.1, 0.75])
     assert paid["progress"] == pytest.approx([5.0, 0.0])  # the best stays 0.5
     assert paid["delta"] == pytest.approx([4.0, 0.5])  # 0 -> 0.4 -> 0.45: the final 4.5
-
-
-class PaysEachGoalOnce(EndsAtThirdStep):
-    """UR3's kind of reward: 1 on the step a goal is reached (steps 1 and 3), else 0."""
-
-    metadata = {"render_modes": [], "reward_kind": "events"}
-
-    def step(self, action):
-        obs, _, terminated, truncated, info = super().step(action)
-        return obs, float(self.t in (1, 3)), terminated, truncated, info
-
 
 def test_the_auto_reward_pays_every_goal_where_the_env_pays_each_event_once():
     from imle_agents.finetune.latent import ChunkReward, resolve_reward
@@ -319,159 +200,6 @@ def test_bad_input_is_refused_clearly():
         LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), fresh)
 
 
-def test_finetune_command_runs_evaluates_and_resumes(tmp_path, capsys):
-    import json
-
-    from imle_agents.cli import main
-
-    args = ["finetune", str(CKPT), "--out", str(tmp_path / "ft"), "--env-steps", "400",
-            "--eval-freq", "200", "--eval-episodes", "2", "--warm-start", "20"]
-    main(args)
-    out = capsys.readouterr().out
-    assert "behaviour cloning" in out
-    for name in ("best.zip", "last.zip", "curve.png", "curve.json"):
-        assert (tmp_path / "ft" / name).exists()
-    log = json.loads((tmp_path / "ft/curve.json").read_text())
-    assert log["metric"] == "score"  # Push-T: the score is what its reward pays for
-    from imle_agents.finetune.progress import chosen
-
-    best = chosen(log)["score"]  # best.zip: chosen on the validation seeds, shown on test
-    assert ("no evaluation beat behaviour cloning" in out) == (best <= log["bc_score"])
-    assert "chosen on the validation seeds 200000+" in out and "deterministic actions" in out
-    assert {"success_rate", "mean_return", "valid_score", "valid_success_rate"} <= set(
-        log["points"][0]) and {"bc_mean_return", "bc_valid_score"} <= set(log)
-    main([*args[:5], "800", *args[6:], "--resume"])
-    steps = [p["env_steps"] for p in json.loads((tmp_path / "ft/curve.json").read_text())
-             ["points"]]
-    assert steps == sorted(steps) and steps[-1] >= 700
-    main(["eval", str(tmp_path / "ft/best.zip"), "--episodes", "2", "--n-envs", "2"])
-
-
-def test_a_cut_finetune_run_resumes_from_its_last_evaluation(tmp_path, monkeypatch):
-    import json
-
-    from imle_agents.finetune import finetune
-    from imle_agents.finetune.progress import EvalEveryEnvSteps
-
-    write = EvalEveryEnvSteps.write
-
-    def cut_after_the_first_evaluation(self):
-        write(self)
-        raise KeyboardInterrupt  # the session ends here
-
-    monkeypatch.setattr(EvalEveryEnvSteps, "write", cut_after_the_first_evaluation)
-    run = {"env_steps": 600, "eval_freq": 200, "eval_episodes": 1, "warm_start_steps": 10,
-           "progress_bar": False}
-    with pytest.raises(KeyboardInterrupt):
-        finetune(CKPT, tmp_path / "ft", **run)
-    assert (tmp_path / "ft/last_model.zip").exists()
-    assert (tmp_path / "ft/replay_buffer.pkl").exists()
-    cut_at = json.loads((tmp_path / "ft/curve.json").read_text())["points"][-1]["env_steps"]
-    monkeypatch.setattr(EvalEveryEnvSteps, "write", write)
-    log = finetune(CKPT, tmp_path / "ft", resume=True, **run)
-    steps = [p["env_steps"] for p in log["points"]]
-    assert steps[0] == cut_at and steps == sorted(steps) and steps[-1] >= 600
-    (tmp_path / "ft/last_model.zip").unlink()
-    with pytest.raises(InvalidInput, match="no saved model"):
-        finetune(CKPT, tmp_path / "ft", resume=True, **run)
-
-
-def test_finetune_picking_one_latent_per_episode_spends_its_env_step_budget(tmp_path):
-    import json
-
-    from imle_agents.cli import main
-
-    out = tmp_path / "ep"
-    main(["finetune", str(CKPT), "--method", "episode", "--out", str(out), "--env-steps",
-          "1500", "--eval-freq", "900", "--eval-episodes", "1", "--warm-start", "2"])
-    log = json.loads((out / "curve.json").read_text())
-    steps = [p["env_steps"] for p in log["points"]]
-    assert steps[-1] >= 1500 and steps == sorted(steps)  # Push-T: 300 env steps an episode
-    loaded = SteeredAgent.load(out / "last.zip")
-    assert loaded.method == "episode" and loaded.codebook.shape == (32, 32)
-
-
-def test_the_latent_wrapper_runs_in_subprocess_vector_envs():
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
-    from imle_agents.finetune.train import make_env_fn
-
-    envs = SubprocVecEnv([make_env_fn(str(CKPT), "latent", seed=i, worker=True)
-                          for i in range(2)])
-    try:
-        obs = envs.reset()
-        obs, rewards, dones, infos = envs.step(np.zeros((2, 32), np.float32))
-        assert obs.shape == (2, 10) and [i["env_steps"] for i in infos] == [8, 8]
-    finally:
-        envs.close()
-
-
-def test_the_headroom_bench_measures_how_far_the_latent_moves_the_actions():
-    from imle_agents.bench.steering_headroom import chunk_spread
-
-    env = CodebookSteeringEnv(imle_gym.make("imle/PushT-v0"), IMLEAgent.load(CKPT), n_latents=8)
-    env.reset(seed=0)
-    assert np.all(chunk_spread(env) > 0)  # distinct latents, distinct chunks
-    env.codebook[:] = env.codebook[3]
-    np.testing.assert_allclose(chunk_spread(env), 0, atol=1e-4)
-
-
-def test_the_headroom_bench_refuses_a_steered_checkpoint(tmp_path):
-    from stable_baselines3 import SAC
-
-    from imle_agents.bench.steering_headroom import headroom
-
-    agent = IMLEAgent.load(CKPT, device="cpu")
-    model = SAC("MlpPolicy", LatentSteeringEnv(imle_gym.make("imle/PushT-v0"), agent),
-                device="cpu")
-    path = SteeredAgent(agent, model).save(tmp_path / "steered.zip")
-    with pytest.raises(InvalidInput, match="measure the agent it steers"):
-        headroom(str(path))
-
-
-def test_the_headroom_bench_counts_every_goal_where_the_env_pays_each_event_once():
-    from imle_agents.bench.steering_headroom import rollout
-
-    agent = IMLEAgent.load(CKPT, device="cpu")
-    events = CodebookSteeringEnv(PaysEachGoalOnce(), agent, n_latents=4)
-    assert rollout(events, 0, lambda t: 0) == 2.0  # the return: two goals
-    level = CodebookSteeringEnv(EndsAtThirdStep(), agent, n_latents=4)
-    assert rollout(level, 0, lambda t: None) == 1.0  # the score: the maximum reward
-
-
-def test_best_zip_is_chosen_on_the_validation_seeds_not_the_test_seeds():
-    from imle_agents.finetune.progress import chosen
-
-    log = {"metric": "score", "points": [
-        {"env_steps": 100, "score": 0.9, "valid_score": 0.2},   # lucky on the test seeds
-        {"env_steps": 200, "score": 0.6, "valid_score": 0.7}]}
-    assert chosen(log)["env_steps"] == 200  # reported at its test score, 0.6, not 0.9
-    old = {"metric": "score", "points": [{"env_steps": 100, "score": 0.3},
-                                         {"env_steps": 200, "score": 0.5}]}
-    assert chosen(old)["env_steps"] == 200  # a run from before validation: its best test
-
-
-def test_ctrl_c_in_finetune_is_one_line_naming_the_resume(tmp_path, monkeypatch, capsys):
-    from imle_agents.cli import main
-    from imle_agents.finetune.progress import EvalEveryEnvSteps
-
-    write = EvalEveryEnvSteps.write
-
-    def interrupted_after_writing(self):
-        write(self)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(EvalEveryEnvSteps, "write", interrupted_after_writing)
-    args = ["finetune", str(CKPT), "--out", str(tmp_path / "ft"), "--env-steps", "400",
-            "--eval-freq", "200", "--eval-episodes", "1", "--warm-start", "10"]
-    with pytest.raises(SystemExit) as stop:
-        main(args)
-    err = capsys.readouterr().err
-    assert stop.value.code == 130 and "Traceback" not in err
-    assert f"go on with: imle {' '.join(args)} --resume" in err
-    assert (tmp_path / "ft" / "last_model.zip").exists()
-
-
 def test_a_method_is_one_registered_object_that_every_part_uses(tmp_path):
     """A new method is one Method object: finetune, SteeredAgent, the CLI's choices and
     help all take it from the registry (here a latent method with a tighter bound)."""
@@ -540,24 +268,6 @@ def test_residual_ppo_trains_over_a_batched_vector(tmp_path):
     steered = SteeredAgent.load(tmp_path / "ft/last.zip")
     assert steered.method == "residual"
 
-
-@pytest.mark.slow
-def test_dsrl_na_learns_the_chunk_critic_and_finds_the_rare_mode(toy_agent):
-    """SAC over the latent with DSRL-NA's critic on executed chunks (the latent critic
-    distilled from it) steers the toy to its rare mode, as plain SAC does."""
-    from imle_agents.finetune.dsrl import ChunkDecoder, NoiseAliasedSAC
-
-    env = LatentSteeringEnv(ToyModesEnv(), toy_agent, latent_bound=2.5)
-    # A fixed entropy coefficient: with SB3's automatic one it takes 3,000 steps, as
-    # plain SAC does above; here 1.0 from 800 steps on (2026-12-22).
-    model = NoiseAliasedSAC("MlpPolicy", env, chunk_dim=1, seed=0, learning_starts=100,
-                            learning_rate=1e-3, ent_coef=0.05, device="cpu")
-    model.attach(ChunkDecoder(toy_agent, latent_bound=2.5))
-    model.learn(1000)
-    steered = SteeredAgent(toy_agent, model, latent_bound=2.5)
-    assert mean_reward(lambda obs: steered.predict(obs, deterministic=True)[0]) >= 0.9
-
-
 def test_the_chunk_decoder_makes_the_chunks_the_env_executes():
     """What DSRL-NA's critic is trained on (info["chunk"], from the env) and what it is
     queried with (ChunkDecoder, from the RL observation) are the same chunk."""
@@ -620,20 +330,3 @@ def test_dsrl_settings_are_refused_where_they_do_not_apply():
         finetune(CKPT, "unused", method="residual", algo="sac-na")
     with pytest.raises(InvalidInput, match="net_arch must be layer widths"):
         finetune(CKPT, "unused", net_arch=(0,))
-
-
-def test_the_residual_speed_bench_times_ppo_with_the_minibatch_it_is_given(tmp_path,
-                                                                            monkeypatch):
-    import json
-    import sys
-
-    from imle_agents.bench import residual_speed
-
-    monkeypatch.setattr(sys, "argv", ["residual-speed", str(CKPT), "--n-envs", "2", "--quick",
-                                      "--batch-size", "128", "--batched-only",
-                                      "--out", str(tmp_path)])
-    residual_speed.main()
-    data = json.loads((tmp_path / "residual_speed_batch128.json").read_text())
-    assert data["batch_size"] == 128 and data["runs"][0]["per_env_processes"] is None
-    assert data["runs"][0]["batched"] > 0
-    assert "minibatches of 128" in (tmp_path / "residual_speed_batch128.md").read_text()
