@@ -236,8 +236,7 @@ def plot(path: Path, runs: list[dict]) -> None:
 
 def summarise(folder: Path, skipped: list[str] | None = None) -> str:
     """Write ``<folder>.md`` (Table II, the consistency comparison and the runs) and
-    ``<folder>.png``
-    beside the folder of runs; returns the markdown."""
+    ``<folder>.png`` beside the folder of runs; returns the markdown."""
     runs = load_runs(folder)
     text = table(runs, skipped or [])
     pairs = consistency_table(runs)
