@@ -92,6 +92,11 @@ def cells(runs: list[dict]) -> dict[tuple[str, str, str], dict]:
                   "seeds": sorted(s for _, _, s in v)} for key, v in grouped.items()}
 
 
+def cpu_of(run: dict) -> str:
+    """The CPU a run trained on: family and model where recorded, else the name alone."""
+    return run["machine"].get("cpu_id", run["machine"]["cpu"])
+
+
 def paper_cell(regime: str, row: str, task: str) -> str:
     figure = PAPER[regime][row].get(task)
     return "-" if figure is None else f"{figure[0]:.2f}/{figure[1]:.2f}"
@@ -117,7 +122,7 @@ def table(runs: list[dict], skipped: list[str]) -> str:
     for r in runs:
         budgets.setdefault(r["task"], r["budget"])
     seeds = sorted({r["seed"] for r in runs})
-    machines = sorted({r["machine"].get("cpu_id", r["machine"]["cpu"]) for r in runs})
+    machines = sorted({cpu_of(r) for r in runs})
     first = runs[0] if runs else {"evals": "-", "episodes": "-"}
     text += (
         "\n\nOurs: success rate (Push-T: the episode score, Diffusion Policy's Push-T metric, "
@@ -171,11 +176,12 @@ def runs_table(runs: list[dict]) -> str:
     """Every run behind the cells, a line per policy: its budget, the gradient steps it
     made in it, the value at each evaluation, and the CPU and day it ran on (minutes on
     one CPU are not minutes on another, so this is how cells of one column compare)."""
-    order = {t: i for i, t in enumerate(PAPER["tasks"])}
+    task_order = {t: i for i, t in enumerate(PAPER["tasks"])}
+    row_order = {row: i for i, row in enumerate(ROW_LABELS)}
     rows = []
-    for r in sorted(runs, key=lambda r: (order.get(r["task"], len(order)), r["regime"] != "full",
-                                         list(ROW_LABELS).index(r["method"])
-                                         if r["method"] in ROW_LABELS else len(ROW_LABELS),
+    for r in sorted(runs, key=lambda r: (task_order.get(r["task"], len(task_order)),
+                                         r["regime"] != "full",
+                                         row_order.get(r["method"], len(row_order)),
                                          r["seed"])):
         if not r["evaluations"]:
             continue
@@ -186,8 +192,7 @@ def runs_table(runs: list[dict]) -> str:
             rows.append([TASK_LABELS.get(r["task"], r["task"]), REGIME_LABELS[r["regime"]],
                          ROW_LABELS.get(row, row), r["seed"], _budget(r["budget"]),
                          "-" if steps is None else f"{steps:,}", curve,
-                         r["machine"].get("cpu_id", r["machine"]["cpu"]),
-                         r["machine"].get("date", "-")])
+                         cpu_of(r), r["machine"].get("date", "-")])
     if not rows:
         return ""
     return markdown_table(["task", "demos", "policy", "seed", "budget", "gradient steps",
