@@ -153,6 +153,15 @@ def cmd_eval(args: argparse.Namespace) -> None:
     overrides = {} if args.consistency is None else {"consistency": args.consistency == "on"}
     if overrides and cls.__name__ != "IMLEAgent":
         raise SystemExit("--consistency applies to IMLE checkpoints only")
+    if args.inference_steps is not None:
+        if not hasattr(cls, "sampling_overrides"):
+            raise SystemExit(f"--inference-steps applies to Diffusion and Flow Matching "
+                             f"checkpoints; {args.checkpoint} holds a {cls.__name__} "
+                             "checkpoint, whose policy makes each chunk in one pass "
+                             "(drop --inference-steps)")
+        if args.inference_steps < 1:
+            raise SystemExit(f"--inference-steps must be at least 1, got {args.inference_steps}")
+        overrides.update(cls.sampling_overrides(args.inference_steps))
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
     agent = cls.load(args.checkpoint, **overrides)
@@ -171,6 +180,12 @@ def cmd_eval(args: argparse.Namespace) -> None:
                       deterministic=args.deterministic,
                       record_episodes=4 if args.video else 0, async_envs=args.async_envs)
     print_table({Path(args.checkpoint).name: result})
+    # None: IMLE's one pass, or a fine-tuned agent (its RL policy steers its base's)
+    steps = getattr(getattr(agent, "config", None), "n_inference_steps", None)
+    if steps is not None:
+        sampler = getattr(agent.config, "sampler", "euler")  # Flow has only Euler's
+        print(f"({'Euler' if sampler == 'euler' else sampler.upper()} sampling, {steps} "
+              f"step{'s' * (steps != 1)} per chunk; --inference-steps N changes it)")
     how = "deterministic" if args.deterministic else "stochastic"
     print(f"({how} actions, seeds {args.seed}..{args.seed + args.episodes - 1}; "
           f"{'drop' if args.deterministic else 'pass'} --deterministic for "
@@ -180,8 +195,11 @@ def cmd_eval(args: argparse.Namespace) -> None:
         write_video(Path(args.video), result.frames)
         print(f"video: {args.video}")
     if args.json:
-        Path(args.json).write_text(json.dumps({**result.as_dict(),
-                                                "deterministic": args.deterministic}, indent=2))
+        from imle_gym.files import write_text_atomically
+
+        write_text_atomically(args.json, json.dumps({**result.as_dict(),
+                                                     "deterministic": args.deterministic,
+                                                     "inference_steps": steps}, indent=2))
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> None:
@@ -236,6 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--async-envs", action="store_true",
                    help="step the envs in worker processes (pixel observations: faster)")
     p.add_argument("--consistency", choices=["on", "off"], default=None)
+    p.add_argument("--inference-steps", type=int, default=None, metavar="N",
+                   help="sample each chunk in N steps: Flow Matching, N Euler steps; "
+                   "Diffusion, DDIM in N steps (default: as the checkpoint was trained)")
     p.add_argument("--deterministic", action="store_true",
                    help="act deterministically (IMLE: latents seeded per env, so the same "
                    "observations give the same actions; a fine-tuned agent: "

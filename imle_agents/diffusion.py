@@ -112,6 +112,13 @@ class DiffusionAgent(BaseAgent):
     loss_name = "DDPM noise-prediction MSE"
     time_conditioned = True
 
+    @staticmethod
+    def sampling_overrides(steps: int) -> dict:
+        """``load`` overrides that denoise each chunk with DDIM in ``steps`` steps of the
+        training schedule (1..n_train_steps), the usual way to sample a DDPM-trained
+        policy faster without retraining."""
+        return {"sampler": "ddim", "n_inference_steps": steps}
+
     def _build_sampler(self) -> DDPMSampler:
         return DDPMSampler(self.config)
 

@@ -51,6 +51,12 @@ class FlowMatchingAgent(BaseAgent):
     loss_name = "flow-matching velocity MSE"
     time_conditioned = True
 
+    @staticmethod
+    def sampling_overrides(steps: int) -> dict:
+        """``load`` overrides that integrate each chunk in ``steps`` Euler steps (any
+        number: the velocity field is trained for every t, so no retraining is needed)."""
+        return {"n_inference_steps": steps}
+
     def _build_sampler(self) -> EulerFlowSampler:
         return EulerFlowSampler(self.config.n_inference_steps)
 

@@ -91,6 +91,7 @@ MADE_ELSEWHERE = {
     **{f"benchmarks/paper/ur3_full_{m}_seed0.zip": "datasets/ur3_block_push/ur3_dart_200.hdf5"
        for m in ("imle", "flow")},
     "benchmarks/paper/toolhang_full_imle_seed0.zip": "datasets/robomimic/toolhang_expert_100.hdf5",
+    "benchmarks/paper/square_full_flow_seed0.zip": "datasets/robomimic/square_expert_100.hdf5",
 }
 #: Flags whose values a repeated line may change and still be the same line to test (a
 #: budget too: the same training for longer). A later line that reads what a repeat
@@ -303,13 +304,16 @@ STAND_IN_CONFIG = "down_dims=[16,32,64]"
 
 def stand_in(folder: Path, path: str, env: dict) -> None:
     """A 3-step agent of the task of :data:`MADE_ELSEWHERE`'s ``path``, where the page
-    reads that checkpoint and nothing of the page has written it."""
+    reads that checkpoint and nothing of the page has written it; of the method the grid's
+    name for it says (``{task}_{regime}_{method}_seed{S}.zip``), IMLE otherwise."""
     target = folder / path
     if target.exists():
         return
     out = folder / "stand_ins" / target.stem
+    method = re.search(r"_(imle|diffusion|flow)_seed\d+\.zip$", path)
     subprocess.run([sys.executable, "-m", "imle_agents.cli", "train", "--demos",
-                    MADE_ELSEWHERE[path], "--steps", "3", "--config", STAND_IN_CONFIG,
+                    MADE_ELSEWHERE[path], "--agent", method[1] if method else "imle",
+                    "--steps", "3", "--config", STAND_IN_CONFIG,
                     "--out", str(out), "--overwrite"],
                    cwd=folder, env=env, check=True, capture_output=True, timeout=300)
     target.parent.mkdir(parents=True, exist_ok=True)

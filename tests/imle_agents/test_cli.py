@@ -188,6 +188,31 @@ def test_demo_and_eval_refuse_empty_budgets(argv, named):
         main(argv)
 
 
+@pytest.mark.parametrize("checkpoint, steps, sampling", [
+    ("pusht_flow_format1.zip", 3, "(Euler sampling, 3 steps per chunk"),
+    ("pusht_diffusion_format1.zip", 2, "(DDIM sampling, 2 steps per chunk"),
+])
+def test_eval_samples_each_chunk_in_the_steps_asked(checkpoint, steps, sampling, tmp_path,
+                                                    capsys):
+    ckpt = Path(__file__).resolve().parent.parent / "data" / checkpoint
+    main(["eval", str(ckpt), "--episodes", "1", "--n-envs", "1",
+          "--inference-steps", str(steps), "--json", str(tmp_path / "eval.json")])
+    assert sampling in capsys.readouterr().out
+    assert json.loads((tmp_path / "eval.json").read_text())["inference_steps"] == steps
+
+
+@pytest.mark.parametrize("checkpoint, steps, named", [
+    ("pusht_imle_format1.zip", "10", "IMLEAgent checkpoint, whose policy makes each chunk in one pass"),
+    ("pusht_flow_format1.zip", "0", "--inference-steps must be at least 1, got 0"),
+    ("pusht_diffusion_format1.zip", "101", "n_inference_steps must be in 1..n_train_steps"),
+])
+def test_eval_refuses_inference_steps_it_cannot_use(checkpoint, steps, named, capsys):
+    ckpt = Path(__file__).resolve().parent.parent / "data" / checkpoint
+    with pytest.raises(SystemExit) as stop:
+        main(["eval", str(ckpt), "--episodes", "1", "--inference-steps", steps])
+    assert named in str(stop.value.code) + capsys.readouterr().err
+
+
 def test_a_file_or_checkpoint_of_another_env_is_refused_by_name(tmp_path, five_demos):
     with pytest.raises(SystemExit, match="holds demos of imle/PushT-v0, not of "
                                          "imle/UR3BlockPush-v0"):
