@@ -156,9 +156,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
     if args.inference_steps is not None:
         if not hasattr(cls, "sampling_overrides"):
             raise SystemExit(f"--inference-steps applies to Diffusion and Flow Matching "
-                             f"checkpoints; {args.checkpoint} holds a {cls.__name__} "
-                             "checkpoint, whose policy makes each chunk in one pass "
-                             "(drop --inference-steps)")
+                             f"checkpoints, not to {args.checkpoint} ({cls.__name__}, "
+                             "one pass a chunk): drop --inference-steps")
         if args.inference_steps < 1:
             raise SystemExit(f"--inference-steps must be at least 1, got {args.inference_steps}")
         overrides.update(cls.sampling_overrides(args.inference_steps))

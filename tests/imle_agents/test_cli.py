@@ -202,7 +202,7 @@ def test_eval_samples_each_chunk_in_the_steps_asked(checkpoint, steps, sampling,
 
 
 @pytest.mark.parametrize("checkpoint, steps, named", [
-    ("pusht_imle_format1.zip", "10", "IMLEAgent checkpoint, whose policy makes each chunk in one"),
+    ("pusht_imle_format1.zip", "10", "pusht_imle_format1.zip (IMLEAgent, one pass a chunk)"),
     ("pusht_flow_format1.zip", "0", "--inference-steps must be at least 1, got 0"),
     ("pusht_diffusion_format1.zip", "101", "n_inference_steps must be in 1..n_train_steps"),
 ])
