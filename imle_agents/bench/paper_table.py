@@ -114,7 +114,9 @@ def table(runs: list[dict], skipped: list[str]) -> str:
             line = [ROW_LABELS[row]]
             for task in tasks:
                 cell = measured.get((regime, row, task))
-                ours = "not run" if cell is None else f"{cell['max']:.2f}/{cell['last3']:.2f}"
+                paper_has = PAPER[regime][row].get(task) is not None
+                ours = ("not run" if paper_has else "-") if cell is None else (
+                    f"{cell['max']:.2f}/{cell['last3']:.2f}")  # "-": a cell of neither
                 line.append(f"{ours} ({paper_cell(regime, row, task)})")
             rows.append(line)
     text = markdown_table(header, rows)
@@ -239,10 +241,9 @@ def plot(path: Path, runs: list[dict]) -> None:
     plt.close(fig)
 
 
-def summarise(folder: Path, skipped: list[str] | None = None) -> str:
-    """Write ``<folder>.md`` (Table II, the consistency comparison and the runs) and
-    ``<folder>.png`` beside the folder of runs; returns the markdown."""
-    runs = load_runs(folder)
+def report(runs: list[dict], skipped: list[str] | None = None) -> str:
+    """The markdown of a folder of runs: Table II, the consistency comparison and the runs
+    (what ``<folder>.md`` holds; a committed one must equal this of its committed runs)."""
     text = table(runs, skipped or [])
     pairs = consistency_table(runs)
     if pairs:
@@ -251,6 +252,14 @@ def summarise(folder: Path, skipped: list[str] | None = None) -> str:
     if listed:
         text += ("\n\nThe runs (a row per policy; IMLE's two rows are one agent evaluated "
                  "both ways):\n\n" + listed)
+    return text
+
+
+def summarise(folder: Path, skipped: list[str] | None = None) -> str:
+    """Write ``<folder>.md`` (:func:`report`) and ``<folder>.png`` beside the folder of
+    runs; returns the markdown."""
+    runs = load_runs(folder)
+    text = report(runs, skipped)
     out = folder.parent / f"{folder.name}.md"
     write_text_atomically(out, text + "\n")
     plot(folder.parent / f"{folder.name}.png", runs)

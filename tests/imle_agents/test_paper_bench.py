@@ -3,8 +3,10 @@ is skipped, a cut run goes on from its last evaluation), refuses bad input by na
 its table puts the paper's figure beside each of ours."""
 
 import json
+import re
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -134,7 +136,8 @@ def test_the_table_is_laid_out_as_table_ii_with_the_papers_figures(tmp_path):
     assert "0.30/0.30 (0.44/0.40)" in text
     assert "1.00/0.90 (0.99/0.98)" in text  # Diffusion, Can, all demos
     assert "0.60/0.50 (0.36/0.34)" in text  # Push-T: the episode score, as the paper's
-    assert "not run (-)" in text  # Kitchen has no 20-demo block in the paper
+    # Kitchen has no 20-demo block in the paper: neither side has a cell there
+    assert "| - (-) |" in text and "not run (-)" not in text
     assert "training seeds [0, 1]" in text and "test cpu" in text and "can 4 min" in text
     assert "Not run here: lift needs robosuite" in text
     # The data notes name what each task's runs trained on: a shipped file by its note, a
@@ -193,3 +196,30 @@ def test_a_wall_clock_grid_keeps_its_cpu(tmp_path):
     grid.tasks["lift"] = {"minutes": 10, "demos": "l.hdf5"}  # written before CPUs were kept
     grid.check_task("lift", {"minutes": 10, "demos": "l.hdf5", "cpu": "anything"})
     assert "cpu" not in json.loads((tmp_path / "grid.json").read_text())["tasks"]["lift"]
+
+
+ROOT = Path(__file__).resolve().parents[2]
+#: The grids whose runs and tables are committed, each table beside its folder of runs.
+COMMITTED_GRIDS = ["benchmarks/paper", "benchmarks/amd-epyc-zen1/paper"]
+
+
+@pytest.mark.parametrize("folder", COMMITTED_GRIDS)
+def test_a_committed_table_is_what_its_committed_runs_give(folder):
+    """A reader checks a figure against its JSON: the committed ``paper.md`` must be the
+    table its committed runs make now (regenerate it with ``paper_table.summarise``)."""
+    runs = paper_table.load_runs(ROOT / folder)
+    assert runs, f"no committed runs in {folder}"
+    assert (ROOT / f"{folder}.md").read_text() == paper_table.report(runs) + "\n"
+
+
+def test_the_docs_table_ii_is_the_committed_grid():
+    """docs/benchmarks.md's Table II (bold aside) holds the committed grid's cells."""
+    def rows(text: str) -> list[str]:
+        start = text.index("| policy: ours (paper) |")
+        block = text[start:text.index("\n\n", start)]
+        return [re.sub(r"\s+", " ", line.replace("**", "")) for line in block.splitlines()]
+
+    made = rows(paper_table.report(paper_table.load_runs(ROOT / "benchmarks" / "paper")))
+    shown = rows((ROOT / "docs" / "benchmarks.md").read_text())
+    assert len(shown) >= 10 and shown[0] == made[0]
+    assert [row for row in shown if row not in made] == []
