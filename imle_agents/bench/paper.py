@@ -145,8 +145,9 @@ class Grid:
                                  "same settings, or choose another --out for a new grid")
         self.tasks = recorded["tasks"]
 
-    def check_task(self, task: str, entry: dict) -> None:
-        """Refuse a task whose budget or demos differ from its earlier runs here."""
+    def refuse_mismatch(self, task: str, entry: dict) -> dict:
+        """Refuse a task whose budget, demos or CPU differ from its earlier runs here;
+        returns the entry to record (without a CPU where the old runs kept none)."""
         old = self.tasks.get(task)
         if old is not None and "cpu" not in old:  # recorded before grids kept their CPU
             entry = {k: v for k, v in entry.items() if k != "cpu"}
@@ -157,7 +158,11 @@ class Grid:
                              "pass the same budget and demos, or choose another --out"
                              + (" (wall-clock budgets compare on one CPU only; --steps "
                                 "budgets do not depend on it)" if "cpu" in diff else ""))
-        self.tasks[task] = entry
+        return entry
+
+    def check_task(self, task: str, entry: dict) -> None:
+        """Refuse a mismatched task (:meth:`refuse_mismatch`), else record it."""
+        self.tasks[task] = self.refuse_mismatch(task, entry)
         write_json(self.path, {"settings": self.settings, "tasks": self.tasks})
 
 
@@ -266,6 +271,8 @@ def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: G
              settings: dict, folder: Path, device: str, skipped: list[str]) -> None:
     """Every run of the chosen part of the grid not saved yet, one after another; a task
     that cannot run here is added to ``skipped`` with why."""
+    # Every task is checked before any trains, so a refusal comes at once, not hours in.
+    ready = []
     for task in tasks:
         why = missing_package(task)
         try:
@@ -276,24 +283,29 @@ def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: G
             print(f"skipping {why}")
             skipped.append(why)
             continue
+        todo = [(regime, method, seed) for regime in regimes for method in methods
+                for seed in seeds
+                if not (folder / f"{run_name(task, regime, method, seed)}.json").exists()]
+        if not todo:
+            continue
         budget = {"steps": steps[task]} if steps else {"minutes": minutes[task]}
         # Minutes on one CPU are not minutes on another: a wall-clock grid keeps its CPU.
         cpu = {} if steps else {"cpu": machine()["cpu_id"]}
-        grid.check_task(task, {**budget, "demos": path.name, **cpu})
+        entry = {**budget, "demos": path.name, **cpu}
+        grid.refuse_mismatch(task, entry)
+        ready.append((task, path, budget, entry, todo))
+    for task, path, budget, entry, todo in ready:
+        grid.check_task(task, entry)
         demos = demo_store.load(path)
-        for regime in regimes:
-            subset = regime_demos(demos, regime)
-            for method in methods:
-                for seed in seeds:
-                    out = folder / f"{run_name(task, regime, method, seed)}.json"
-                    if out.exists():
-                        continue
-                    write_json(out, run(task, regime, method, seed, subset, budget,
-                                        settings, folder, device))
-                    # The trained agent stays beside its run (imle eval, imle finetune).
-                    part = folder / "partial" / out.stem
-                    part.with_suffix(".zip").replace(out.with_suffix(".zip"))
-                    part.with_suffix(".json").unlink()
+        subsets = {regime: regime_demos(demos, regime) for regime, _, _ in todo}
+        for regime, method, seed in todo:
+            out = folder / f"{run_name(task, regime, method, seed)}.json"
+            write_json(out, run(task, regime, method, seed, subsets[regime], budget,
+                                settings, folder, device))
+            # The trained agent stays beside its run (imle eval, imle finetune).
+            part = folder / "partial" / out.stem
+            part.with_suffix(".zip").replace(out.with_suffix(".zip"))
+            part.with_suffix(".json").unlink()
 
 
 def main() -> None:

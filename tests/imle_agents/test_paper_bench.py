@@ -198,6 +198,36 @@ def test_a_wall_clock_grid_keeps_its_cpu(tmp_path):
     assert "cpu" not in json.loads((tmp_path / "grid.json").read_text())["tasks"]["lift"]
 
 
+
+def test_a_task_that_would_be_refused_stops_the_grid_before_anything_trains(tmp_path,
+                                                                           monkeypatch):
+    """A grid that reaches a task made on another CPU only after hours of other tasks is
+    refused at once, by name; a task whose asked-for runs are all done is not checked
+    (nothing of it would train), so the others go on."""
+    folder = tmp_path / "paper"
+    folder.mkdir()
+    settings = {"evals": 5, "episodes": 50, "small": paper.SMALL,
+                "subset_seed": paper.SUBSET_SEED}
+    ur3 = {"minutes": 20, "demos": paper.task_demos("ur3", {}).name, "cpu": "another CPU"}
+    (folder / "grid.json").write_text(json.dumps({"settings": settings,
+                                                  "tasks": {"ur3": ur3}}))
+
+    class Trained(Exception):
+        pass
+
+    def train(task, *args, **kwargs):
+        raise Trained(task)
+
+    monkeypatch.setattr(paper, "run", train)
+    args = ["--tasks", "pusht,ur3", "--methods", "flow", "--regimes", "20", "--resume",
+            "--out", str(tmp_path)]
+    with pytest.raises(SystemExit, match="ur3 was run .* cpu another CPU .*one CPU"):
+        bench(monkeypatch, *args)
+    (folder / "ur3_20_flow_seed0.json").write_text(
+        json.dumps(fake_run("ur3", "20", "flow", 0, {"flow": [0.1]})))
+    with pytest.raises(Trained, match="pusht"):
+        bench(monkeypatch, *args)
+
 ROOT = Path(__file__).resolve().parents[2]
 #: The grids whose runs and tables are committed, each table beside its folder of runs.
 COMMITTED_GRIDS = ["benchmarks/paper", "benchmarks/amd-epyc-zen1/paper"]
