@@ -29,6 +29,7 @@ rebuilt from every saved run (:mod:`imle_agents.bench.paper_table`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import sys
@@ -286,8 +287,6 @@ def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: G
         todo = [(regime, method, seed) for regime in regimes for method in methods
                 for seed in seeds
                 if not (folder / f"{run_name(task, regime, method, seed)}.json").exists()]
-        if not todo:
-            continue
         budget = {"steps": steps[task]} if steps else {"minutes": minutes[task]}
         # Minutes on one CPU are not minutes on another: a wall-clock grid keeps its CPU.
         cpu = {} if steps else {"cpu": machine()["cpu_id"]}
@@ -296,6 +295,8 @@ def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: G
         ready.append((task, path, budget, entry, todo))
     for task, path, budget, entry, todo in ready:
         grid.check_task(task, entry)
+        if not todo:
+            continue
         demos = demo_store.load(path)
         subsets = {regime: regime_demos(demos, regime) for regime, _, _ in todo}
         for regime, method, seed in todo:
@@ -366,9 +367,12 @@ def main() -> None:
             run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid,
                      settings, folder, args.device, skipped)
     except KeyboardInterrupt:
-        print(f"\ninterrupted: finished runs are kept in {folder}; the run in progress "
-              "goes on from its last evaluation when you run the same command with "
-              "--resume", file=sys.stderr)
+        with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C skips the table
+            summarise(folder, skipped, quiet=True)  # it holds every finished run
+        print(f"\ninterrupted: finished runs are kept in {folder} (and in its table "
+              f"{folder.parent / (folder.name + '.md')}); the run in progress goes on "
+              "from its last evaluation when you run the same command with --resume",
+              file=sys.stderr)
         raise SystemExit(130) from None
     summarise(folder, skipped)
 

@@ -255,14 +255,15 @@ def report(runs: list[dict], skipped: list[str] | None = None) -> str:
     return text
 
 
-def summarise(folder: Path, skipped: list[str] | None = None) -> str:
+def summarise(folder: Path, skipped: list[str] | None = None, quiet: bool = False) -> str:
     """Write ``<folder>.md`` (:func:`report`) and ``<folder>.png`` beside the folder of
-    runs; returns the markdown."""
+    runs and print the table (unless ``quiet``); returns the markdown."""
     runs = load_runs(folder)
     text = report(runs, skipped)
     out = folder.parent / f"{folder.name}.md"
     write_text_atomically(out, text + "\n")
     plot(folder.parent / f"{folder.name}.png", runs)
-    print(text)
-    print(f"\nwritten: {out}, {out.with_suffix('.png')}")
+    if not quiet:
+        print(text)
+        print(f"\nwritten: {out}, {out.with_suffix('.png')}")
     return text

@@ -57,27 +57,30 @@ def test_the_documented_command_runs_end_to_end_and_resume_skips_it(tmp_path, mo
 def test_a_cut_run_resumes_from_its_last_evaluation(tmp_path, monkeypatch):
     out = tmp_path / "out"
     args = ["--tasks", "pusht", "--regimes", "20", "--methods", "flow", "--steps", "6",
-            "--evals", "2", "--episodes", "2", "--out", str(out)]
-    real_scorer, calls = paper.scorer, []
+            "--evals", "2", "--episodes", "2", "--seeds", "0,1", "--out", str(out)]
+    real_scorer, cuts = paper.scorer, []
+    first_done = out / "paper" / "pusht_20_flow_seed0.json"
 
-    def cut_at_second(method, episodes, async_envs):
+    def cut_in_the_second_run(method, episodes, async_envs):
         score = real_scorer(method, episodes, async_envs)
 
         def scored(agent):
-            calls.append(agent.num_steps)
-            if len(calls) == 2:
+            if first_done.exists() and agent.num_steps == 6 and not cuts:  # seed 1's last
+                cuts.append(agent.num_steps)
                 raise KeyboardInterrupt
             return score(agent)
         return scored
 
-    monkeypatch.setattr(paper, "scorer", cut_at_second)
+    monkeypatch.setattr(paper, "scorer", cut_in_the_second_run)
     with pytest.raises(SystemExit) as stop:
         bench(monkeypatch, *args)
     assert stop.value.code == 130
-    part = json.loads((out / "paper" / "partial" / "pusht_20_flow_seed0.json").read_text())
+    part = json.loads((out / "paper" / "partial" / "pusht_20_flow_seed1.json").read_text())
     assert [e["step"] for e in part["evaluations"]] == [3]
+    # The table written at the cut already holds the run that finished before it.
+    assert "| Push-T | 20 demos | Flow Matching (1 step) | 0 |" in (out / "paper.md").read_text()
     bench(monkeypatch, *args, "--resume")
-    saved = json.loads((out / "paper" / "pusht_20_flow_seed0.json").read_text())
+    saved = json.loads((out / "paper" / "pusht_20_flow_seed1.json").read_text())
     assert [e["step"] for e in saved["evaluations"]] == [3, 6]  # 3 steps more, not 6
     assert saved["evaluations"][0] == part["evaluations"][0]
     assert saved["gradient_steps"] == 6
@@ -202,8 +205,7 @@ def test_a_wall_clock_grid_keeps_its_cpu(tmp_path):
 def test_a_task_that_would_be_refused_stops_the_grid_before_anything_trains(tmp_path,
                                                                            monkeypatch):
     """A grid that reaches a task made on another CPU only after hours of other tasks is
-    refused at once, by name; a task whose asked-for runs are all done is not checked
-    (nothing of it would train), so the others go on."""
+    refused at once, by name, before the tasks ahead of it train."""
     folder = tmp_path / "paper"
     folder.mkdir()
     settings = {"evals": 5, "episodes": 50, "small": paper.SMALL,
@@ -223,8 +225,9 @@ def test_a_task_that_would_be_refused_stops_the_grid_before_anything_trains(tmp_
             "--out", str(tmp_path)]
     with pytest.raises(SystemExit, match="ur3 was run .* cpu another CPU .*one CPU"):
         bench(monkeypatch, *args)
-    (folder / "ur3_20_flow_seed0.json").write_text(
-        json.dumps(fake_run("ur3", "20", "flow", 0, {"flow": [0.1]})))
+    ur3["cpu"] = paper.machine()["cpu_id"]  # the same grid on its own CPU goes on
+    (folder / "grid.json").write_text(json.dumps({"settings": settings,
+                                                  "tasks": {"ur3": ur3}}))
     with pytest.raises(Trained, match="pusht"):
         bench(monkeypatch, *args)
 
