@@ -161,10 +161,14 @@ class Grid:
                                 "budgets do not depend on it)" if "cpu" in diff else ""))
         return entry
 
+    def record(self, task: str, entry: dict) -> None:
+        """Keep a task's budget, demos and CPU in ``grid.json`` (checked on resume)."""
+        self.tasks[task] = entry
+        write_json(self.path, {"settings": self.settings, "tasks": self.tasks})
+
     def check_task(self, task: str, entry: dict) -> None:
         """Refuse a mismatched task (:meth:`refuse_mismatch`), else record it."""
-        self.tasks[task] = self.refuse_mismatch(task, entry)
-        write_json(self.path, {"settings": self.settings, "tasks": self.tasks})
+        self.record(task, self.refuse_mismatch(task, entry))
 
 
 def parse_choice(text: str, valid: tuple[str, ...], flag: str) -> list[str]:
@@ -274,6 +278,8 @@ def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: G
     that cannot run here is added to ``skipped`` with why."""
     # Every task is checked before any trains, so a refusal comes at once, not hours in.
     ready = []
+    # Minutes on one CPU are not minutes on another: a wall-clock grid keeps its CPU.
+    cpu = {} if steps else {"cpu": machine()["cpu_id"]}
     for task in tasks:
         why = missing_package(task)
         try:
@@ -288,13 +294,10 @@ def run_grid(tasks, regimes, methods, seeds, steps, minutes, user_files, grid: G
                 for seed in seeds
                 if not (folder / f"{run_name(task, regime, method, seed)}.json").exists()]
         budget = {"steps": steps[task]} if steps else {"minutes": minutes[task]}
-        # Minutes on one CPU are not minutes on another: a wall-clock grid keeps its CPU.
-        cpu = {} if steps else {"cpu": machine()["cpu_id"]}
-        entry = {**budget, "demos": path.name, **cpu}
-        grid.refuse_mismatch(task, entry)
+        entry = grid.refuse_mismatch(task, {**budget, "demos": path.name, **cpu})
         ready.append((task, path, budget, entry, todo))
     for task, path, budget, entry, todo in ready:
-        grid.check_task(task, entry)
+        grid.record(task, entry)
         if not todo:
             continue
         demos = demo_store.load(path)
